@@ -1,0 +1,349 @@
+"""The lab control plane: msgpack maps over TCP, beside the controller's own ports.
+
+A person or a test uses it to see and bend the emulated world: status, network impairment,
+faults, payload, reset, the virtual clock's `advance`, and a ground-truth subscription.
+Every request is a map with an `op` (and optionally an `id`, echoed back, and a `token`);
+every reply is `{"ok": True, ...}` or `{"ok": False, "error": "..."}`. Parsing validates into
+typed requests and raises `LabError` (a `ProtocolError`) so a server can always answer.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import msgpack
+
+from .errors import InvalidField, ProtocolError
+
+LAB_PORT = 50010
+MAX_LAB_MESSAGE = 1 << 20
+"""Bytes a single lab message may take; a larger one is refused and the connection closed."""
+
+DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
+LOSS_MODELS = ("random", "gilbert_elliott")
+DIRECTIONS = ("uplink", "downlink", "both")
+FAULT_KINDS = ("free_spin", "overheat", "encoder_noise", "encoder_bias", "stuck")
+WATCHDOG_ACTIONS = ("hold", "idle", "error")
+TOPICS = ("joints", "datagrams", "ticks")
+
+
+class LabError(ProtocolError):
+    """A lab request that cannot be carried out as written."""
+
+
+def _number(obj: dict[str, Any], key: str, default: float, lo: float, hi: float) -> float:
+    value = obj.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InvalidField(f"{key}: expected a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value) or not lo <= value <= hi:
+        raise InvalidField(f"{key}: {value!r} is outside [{lo}, {hi}]")
+    return float(value)
+
+
+def _choice(obj: dict[str, Any], key: str, default: str, allowed: tuple[str, ...]) -> str:
+    value = obj.get(key, default)
+    if value not in allowed:
+        raise InvalidField(f"{key}: {value!r} is not one of {', '.join(allowed)}")
+    return str(value)
+
+
+def _integer(obj: dict[str, Any], key: str, default: int | None, lo: int, hi: int) -> int | None:
+    value = obj.get(key, default)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InvalidField(f"{key}: expected an integer, got {type(value).__name__} {value!r}")
+    if not lo <= value <= hi:
+        raise InvalidField(f"{key}: {value} is outside [{lo}, {hi}]")
+    return value
+
+
+@dataclass(frozen=True)
+class ImpairmentSpec:
+    """One direction of one arm's network path, in tc-netem's vocabulary.
+
+    `correlation_pct` ties each jitter draw to the previous one (netem's delay correlation).
+    Gilbert–Elliott loss uses netem's four parameters: p (good→bad), r (bad→good), and the
+    loss probabilities 1−h in the bad state and k in the good state.
+    """
+
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    distribution: str = "uniform"
+    correlation_pct: float = 0.0
+    loss_pct: float = 0.0
+    loss_model: str = "random"
+    ge_p_pct: float = 0.0
+    ge_r_pct: float = 100.0
+    ge_h_pct: float = 0.0
+    ge_k_pct: float = 0.0
+    duplicate_pct: float = 0.0
+    reorder: bool = False
+
+    @classmethod
+    def from_dict(cls, obj: Any) -> ImpairmentSpec:
+        if not isinstance(obj, dict):
+            raise InvalidField(f"impairment: expected a map, got {type(obj).__name__}")
+        unknown = set(obj) - {f.name for f in fields(cls)}
+        if unknown:
+            raise InvalidField(f"impairment: unknown keys {sorted(map(str, unknown))}")
+        reorder = obj.get("reorder", False)
+        if not isinstance(reorder, bool):
+            raise InvalidField(f"reorder: expected true or false, got {reorder!r}")
+        pct = (0.0, 100.0)
+        return cls(
+            delay_ms=_number(obj, "delay_ms", 0.0, 0.0, 60_000.0),
+            jitter_ms=_number(obj, "jitter_ms", 0.0, 0.0, 60_000.0),
+            distribution=_choice(obj, "distribution", "uniform", DISTRIBUTIONS),
+            correlation_pct=_number(obj, "correlation_pct", 0.0, *pct),
+            loss_pct=_number(obj, "loss_pct", 0.0, *pct),
+            loss_model=_choice(obj, "loss_model", "random", LOSS_MODELS),
+            ge_p_pct=_number(obj, "ge_p_pct", 0.0, *pct),
+            ge_r_pct=_number(obj, "ge_r_pct", 100.0, *pct),
+            ge_h_pct=_number(obj, "ge_h_pct", 0.0, *pct),
+            ge_k_pct=_number(obj, "ge_k_pct", 0.0, *pct),
+            duplicate_pct=_number(obj, "duplicate_pct", 0.0, *pct),
+            reorder=reorder,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @property
+    def is_clean(self) -> bool:
+        return self == ImpairmentSpec()
+
+
+# --- requests --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StatusRequest:
+    arm: int | str | None = None
+
+
+@dataclass(frozen=True)
+class GetImpairmentRequest:
+    arm: int | str | None = None
+
+
+@dataclass(frozen=True)
+class SetImpairmentRequest:
+    spec: ImpairmentSpec
+    direction: str = "both"
+    arm: int | str | None = None
+
+
+@dataclass(frozen=True)
+class FaultRequest:
+    """Inject or clear a fault; `params` carries the kind's figures (e.g. noise std)."""
+
+    action: str
+    kind: str
+    joint: int | None = None
+    params: dict[str, float] = field(default_factory=dict)
+    arm: int | str | None = None
+
+
+@dataclass(frozen=True)
+class WatchdogRequest:
+    """What the firmware does after `timeout_ms` without real-time inputs."""
+
+    action: str
+    timeout_ms: float
+    arm: int | str | None = None
+
+
+@dataclass(frozen=True)
+class PayloadRequest:
+    kg: float
+    arm: int | str | None = None
+
+
+@dataclass(frozen=True)
+class ResetRequest:
+    arm: int | str | None = None
+
+
+@dataclass(frozen=True)
+class AdvanceRequest:
+    """Virtual clock: run every tick and due datagram up to now + dt_s, then reply.
+
+    `expect_inputs` is a barrier: the total number of real-time datagrams the client has sent
+    to `arm` so far; the daemon waits until it has received that many before advancing.
+    """
+
+    dt_s: float
+    expect_inputs: int | None = None
+    arm: int | str | None = None
+
+
+@dataclass(frozen=True)
+class SubscribeRequest:
+    rate_hz: float
+    topics: tuple[str, ...] = TOPICS
+    arm: int | str | None = None
+
+
+LabRequest = (
+    StatusRequest
+    | GetImpairmentRequest
+    | SetImpairmentRequest
+    | FaultRequest
+    | WatchdogRequest
+    | PayloadRequest
+    | ResetRequest
+    | AdvanceRequest
+    | SubscribeRequest
+)
+
+OPS = (
+    "status",
+    "get_impairment",
+    "set_impairment",
+    "fault",
+    "watchdog",
+    "payload",
+    "reset",
+    "advance",
+    "subscribe",
+)
+
+
+def _arm(obj: dict[str, Any]) -> int | str | None:
+    arm = obj.get("arm")
+    if arm is None or isinstance(arm, str):
+        return arm
+    if isinstance(arm, bool) or not isinstance(arm, int) or arm < 0:
+        raise InvalidField(f"arm: expected an index or an IP address, got {arm!r}")
+    return arm
+
+
+def parse_request(obj: Any) -> LabRequest:
+    """Validate one decoded msgpack object into a typed request, or raise `LabError`."""
+    if not isinstance(obj, dict):
+        raise LabError(f"request: expected a map, got {type(obj).__name__}")
+    op = obj.get("op")
+    if op not in OPS:
+        raise LabError(f"op: unknown operation {op!r}; known: {', '.join(OPS)}")
+    try:
+        arm = _arm(obj)
+        if op == "status":
+            return StatusRequest(arm)
+        if op == "get_impairment":
+            return GetImpairmentRequest(arm)
+        if op == "set_impairment":
+            spec = ImpairmentSpec.from_dict(obj.get("impairment", {}))
+            return SetImpairmentRequest(spec, _choice(obj, "direction", "both", DIRECTIONS), arm)
+        if op == "fault":
+            params = obj.get("params", {})
+            if not isinstance(params, dict) or not all(
+                isinstance(k, str) and isinstance(v, int | float) and not isinstance(v, bool)
+                for k, v in params.items()
+            ):
+                raise InvalidField(f"params: expected a map of names to numbers, got {params!r}")
+            return FaultRequest(
+                _choice(obj, "action", "inject", ("inject", "clear")),
+                _choice(
+                    obj,
+                    "kind",
+                    "",
+                    (*FAULT_KINDS, "all") if obj.get("action") == "clear" else FAULT_KINDS,
+                ),
+                _integer(obj, "joint", None, 0, 63),
+                {k: float(v) for k, v in params.items()},
+                arm,
+            )
+        if op == "watchdog":
+            return WatchdogRequest(
+                _choice(obj, "action", "idle", WATCHDOG_ACTIONS),
+                _number(obj, "timeout_ms", 100.0, 1.0, 3_600_000.0),
+                arm,
+            )
+        if op == "payload":
+            return PayloadRequest(_number(obj, "kg", 0.0, 0.0, 10.0), arm)
+        if op == "reset":
+            return ResetRequest(arm)
+        if op == "advance":
+            return AdvanceRequest(
+                _number(obj, "dt_s", 0.0, 0.0, 3600.0),
+                _integer(obj, "expect_inputs", None, 0, 2**62),
+                arm,
+            )
+        topics = obj.get("topics", list(TOPICS))
+        if not isinstance(topics, list | tuple) or not all(t in TOPICS for t in topics):
+            raise InvalidField(f"topics: expected a list drawn from {', '.join(TOPICS)}")
+        return SubscribeRequest(_number(obj, "rate_hz", 50.0, 0.1, 1000.0), tuple(topics), arm)
+    except InvalidField as exc:
+        raise LabError(f"{op}: {exc}") from None
+
+
+def request_to_dict(request: LabRequest) -> dict[str, Any]:
+    """The msgpack map of a typed request (what `LabClient` sends)."""
+    op = {
+        StatusRequest: "status",
+        GetImpairmentRequest: "get_impairment",
+        SetImpairmentRequest: "set_impairment",
+        FaultRequest: "fault",
+        WatchdogRequest: "watchdog",
+        PayloadRequest: "payload",
+        ResetRequest: "reset",
+        AdvanceRequest: "advance",
+        SubscribeRequest: "subscribe",
+    }[type(request)]
+    body = {k: v for k, v in asdict(request).items() if v is not None}
+    if isinstance(request, SetImpairmentRequest):
+        body["impairment"] = body.pop("spec")
+    if isinstance(request, SubscribeRequest):
+        body["topics"] = list(request.topics)
+    return {"op": op, **body}
+
+
+def ok_reply(request_id: Any = None, **fields_: Any) -> dict[str, Any]:
+    reply: dict[str, Any] = {"ok": True, **fields_}
+    if request_id is not None:
+        reply["id"] = request_id
+    return reply
+
+
+def error_reply(message: str, request_id: Any = None) -> dict[str, Any]:
+    reply: dict[str, Any] = {"ok": False, "error": message}
+    if request_id is not None:
+        reply["id"] = request_id
+    return reply
+
+
+def pack(message: dict[str, Any]) -> bytes:
+    """One msgpack object; msgpack is self-delimiting, so a stream is just concatenation."""
+    return msgpack.packb(message, use_bin_type=True)
+
+
+class LabStream:
+    """Incremental msgpack decoding of a TCP stream, with a bound on buffered bytes.
+
+    Raises `LabError` for bytes that are not msgpack or a message larger than the bound;
+    after that the stream cannot be resynchronised and the connection should be closed.
+    """
+
+    def __init__(self, max_message: int = MAX_LAB_MESSAGE) -> None:
+        self._unpacker = msgpack.Unpacker(
+            raw=False, max_buffer_size=max_message, strict_map_key=False
+        )
+
+    def feed(self, data: bytes) -> Iterator[Any]:
+        try:
+            self._unpacker.feed(data)
+        except msgpack.BufferFull:
+            raise LabError(f"message larger than {MAX_LAB_MESSAGE} bytes") from None
+        while True:
+            try:
+                yield next(self._unpacker)
+            except StopIteration:
+                return
+            except msgpack.OutOfData:  # pragma: no cover - next() reports it as StopIteration
+                return
+            except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError) as exc:
+                raise LabError(f"malformed msgpack: {exc}") from None
