@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -44,8 +44,9 @@ class PlantExtras:
     damping: Sequence[float] = (0.0,) * 7
     frictionloss: Sequence[float] = (0.0,) * 7
     timestep_s: float = 0.0005
-    range_margin: Sequence[float] = field(default_factory=lambda: (0.3,) * 6)
-    """Hard stops beyond the soft position limits (rad)."""
+    range_margin: Sequence[float] = (0.1, 0.02, 0.02, 0.2, 0.2, 0.2)
+    """Mechanical stops beyond the soft position limits (rad), inside limit + tolerance, so a
+    joint resting on its stop in idle (the shoulder and elbow at boot) is still within limits."""
 
 
 def rpy_to_quat(rpy: Sequence[float]) -> list[float]:
@@ -115,6 +116,7 @@ def build_spec(
     spec.option.timestep = extras.timestep_s
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.compiler.balanceinertia = True
+    spec.compiler.degree = False  # ranges below are radians
 
     parent = spec.worldbody.add_body(name=BODY_NAMES[0])
     _set_inertial(parent, links[0])

@@ -86,7 +86,7 @@ def alias_frequency(f_hz: float, fs_hz: float) -> float:
 
 
 @overload
-def discrete_pole_to_continuous(z: complex, dt: float) -> complex: ...
+def discrete_pole_to_continuous(z: complex, dt: float) -> complex: ...  # type: ignore[overload-overlap]
 @overload
 def discrete_pole_to_continuous(z: ArrayLike, dt: float) -> ComplexArray: ...
 def discrete_pole_to_continuous(z: ArrayLike, dt: float) -> complex | ComplexArray:
@@ -110,7 +110,7 @@ def discrete_pole_to_continuous(z: ArrayLike, dt: float) -> complex | ComplexArr
         raise ValueError("z must be finite")
     if np.any(arr == 0):
         raise ValueError("z = 0 (a deadbeat pole) has no continuous-time equivalent")
-    s: ComplexArray = np.log(arr) / step
+    s: ComplexArray = np.asarray(np.log(arr) / step, dtype=np.complex128)
     if s.ndim == 0:
         return complex(s)
     return s

@@ -28,7 +28,7 @@ def ctrb(A: ArrayLike, B: ArrayLike) -> FloatArray:
     ValueError
         If ``A`` is not square or ``B`` does not have ``n`` rows.
     """
-    a, b, n, m = state_input(A, B)
+    a, b, n, _ = state_input(A, B)
     blocks = [b]
     for _ in range(n - 1):
         blocks.append(a @ blocks[-1])

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import numpy as np
 import scipy.linalg
@@ -24,10 +24,10 @@ def _riccati_step(
 ) -> tuple[FloatArray, FloatArray]:
     """One backward Riccati step: return ``(K_k, P_k)`` from ``P_{k+1}``."""
     bt_p = b.T @ p_next
-    k: FloatArray = np.linalg.solve(r + bt_p @ b, bt_p @ a)
-    p: FloatArray = q + a.T @ p_next @ (a - b @ k)
-    p = 0.5 * (p + p.T)
-    return k, p
+    k: FloatArray = np.asarray(np.linalg.solve(r + bt_p @ b, bt_p @ a), dtype=np.float64)
+    p = q + a.T @ p_next @ (a - b @ k)
+    p_sym: FloatArray = np.asarray(0.5 * (p + p.T), dtype=np.float64)
+    return k, p_sym
 
 
 def dlqr(
@@ -103,10 +103,10 @@ def dlqr(
 
 
 def tvlqr(
-    As: Sequence[ArrayLike] | ArrayLike,
-    Bs: Sequence[ArrayLike] | ArrayLike,
-    Qs: Sequence[ArrayLike] | ArrayLike,
-    Rs: Sequence[ArrayLike] | ArrayLike,
+    As: ArrayLike,
+    Bs: ArrayLike,
+    Qs: ArrayLike,
+    Rs: ArrayLike,
     Qf: ArrayLike,
 ) -> tuple[list[FloatArray], list[FloatArray]]:
     """Finite-horizon, time-varying discrete LQR by backward Riccati recursion.
@@ -239,7 +239,7 @@ def finite_horizon_lqr(
     return tvlqr([a] * horizon, [b] * horizon, q, r, qf)
 
 
-def _stack(value: Sequence[ArrayLike] | ArrayLike, name: str) -> FloatArray:
+def _stack(value: ArrayLike, name: str) -> FloatArray:
     """Convert a matrix, or a sequence of equally shaped matrices, to one float array."""
     if np.iscomplexobj(value):
         raise ValueError(f"{name} must be real, got a complex array")
@@ -251,7 +251,7 @@ def _stack(value: Sequence[ArrayLike] | ArrayLike, name: str) -> FloatArray:
         ) from exc
 
 
-def _per_step(value: Sequence[ArrayLike] | ArrayLike, name: str) -> list[FloatArray]:
+def _per_step(value: ArrayLike, name: str) -> list[FloatArray]:
     """Split a per-step sequence into matrices: 3-D -> slices, 1-D -> 1x1 scalars."""
     arr = _stack(value, name)
     if arr.ndim == 3:
@@ -264,7 +264,7 @@ def _per_step(value: Sequence[ArrayLike] | ArrayLike, name: str) -> list[FloatAr
 
 
 def _weights(
-    value: Sequence[ArrayLike] | ArrayLike,
+    value: ArrayLike,
     name: str,
     horizon: int,
     size: int,

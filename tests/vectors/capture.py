@@ -17,11 +17,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing as mp
 import socket
 import struct
-import sys
 import threading
 import time
 import traceback
@@ -32,6 +30,8 @@ from importlib.metadata import version
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any, Literal
+
+import trossen_arm as ta
 
 from tests.vectors.dump_description import (
     CHARACTERISTIC_FIELDS,
@@ -108,8 +108,6 @@ def default_joint_characteristics() -> list[dict[str, float]]:
 
 def default_configuration() -> dict[int, bytes]:
     """Initial value of every configuration address, encoded as on the wire."""
-    import trossen_arm as ta
-
     ee = end_effector_dict(ta.StandardEndEffector.wxai_v0_follower)
     links = [link_dict(k) for k in ta.StandardLinks.wxai_v0_20260626]
     joints = [joint_dict(j) for j in ta.StandardJoints.wxai_v0_20260626]
@@ -144,6 +142,7 @@ class Record:
     data: bytes
     message: str
     seq: int = 0  # index among this label's distinct UDP inputs (pairs input and output)
+    peer_port: int = 0  # the driver's UDP source port, to compare with the handshake
 
 
 @dataclass
@@ -168,6 +167,7 @@ class FakeController:
         default_factory=lambda: [JointState() for _ in range(NUM_JOINTS)]
     )
     lock: threading.Lock = field(default_factory=threading.Lock)
+    overrides: dict[int, bytes] = field(default_factory=dict)  # one-shot replies by command
     _last_udp: bytes = b""
     _udp_seq: dict[str, int] = field(default_factory=dict)
     _output_id: int = 0
@@ -182,6 +182,8 @@ class FakeController:
 
     def tcp_reply(self, payload: bytes) -> bytes:
         command = payload[0]
+        if command in self.overrides:  # fault injection, for experiments
+            return self.overrides.pop(command)
         err = bytes([self.error_state])
         if command == 0:
             return err + bytes([MODEL, *FIRMWARE])
@@ -198,8 +200,8 @@ class FakeController:
             if address not in self.config:
                 return bytes([13])  # invalid_configuration_address
             return err + self.config[address]
-        if command == 4:
-            return err + LOG_TEXT.encode() + b"\x00"
+        if command == 4:  # the log is the whole reply: no error-state byte (see README)
+            return LOG_TEXT.encode() + b"\x00"
         return err
 
     @staticmethod
@@ -248,18 +250,20 @@ class FakeController:
         else:
             joint.velocity = 0.0
 
-    def on_udp(self, datagram: bytes, reply: bytes) -> None:
-        """Keep each datagram that differs from the previous one, and our answer to it."""
-        if datagram == self._last_udp:
+    def on_udp(self, datagram: bytes, reply: bytes, peer_port: int) -> None:
+        """Keep each datagram that differs from the previous one, and our answer to it
+        (also when only our answer's error state changed)."""
+        key = bytes(reply[:1]) + datagram
+        if key == self._last_udp:
             return
-        self._last_udp = datagram
+        self._last_udp = key
         with self.lock:
             seq = self._udp_seq.get(self.label, 0)
             self._udp_seq[self.label] = seq + 1
             message = "robot_input" if datagram[:1] == b"\x00" else "request_output"
             self.records += [
-                Record(self.label, "udp", "to_controller", datagram, message, seq),
-                Record(self.label, "udp", "to_driver", reply, "robot_output", seq),
+                Record(self.label, "udp", "to_controller", datagram, message, seq, peer_port),
+                Record(self.label, "udp", "to_driver", reply, "robot_output", seq, peer_port),
             ]
 
 
@@ -300,16 +304,17 @@ def _serve_udp(ctl: FakeController, sock: socket.socket) -> None:
         datagram, peer = sock.recvfrom(2048)
         reply = ctl.udp_reply(datagram)
         sock.sendto(reply, peer)
-        ctl.on_udp(datagram, reply)
+        ctl.on_udp(datagram, reply, peer[1])
 
 
 def serve(control: Connection) -> None:
     """Child-process entry point: serve until told to stop over `control`.
 
-    Control messages: ("label", str), ("error_state", int), ("records",), ("stop",).
+    Control messages: ("label", str), ("error_state", int), ("override", command, reply),
+    ("records",), ("stop",).
     """
     ctl = FakeController()
-    tcp = socket.create_server((HOST, TCP_PORT), reuse_port=False)
+    tcp = socket.create_server((HOST, TCP_PORT))
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind((HOST, UDP_PORT))
     threading.Thread(target=_serve_tcp, args=(ctl, tcp), daemon=True).start()
@@ -322,10 +327,11 @@ def serve(control: Connection) -> None:
                 ctl.label = args[0]
         elif kind == "error_state":
             ctl.error_state = args[0]
+        elif kind == "override":
+            ctl.overrides[args[0]] = args[1]
         elif kind == "records":
             with ctl.lock:
-                control.send([(r.label, r.channel, r.direction, r.data, r.message, r.seq)
-                              for r in ctl.records])
+                control.send(list(ctl.records))
             continue
         elif kind == "stop":
             control.send("ok")
@@ -347,7 +353,6 @@ class Session:
         if self.control.recv() != "ready":
             raise RuntimeError("capture server failed to start")
         self.commanded: dict[str, dict[str, Any]] = {}
-        self.order: list[str] = []
 
     def _call(self, *msg: Any) -> Any:
         self.control.send(msg)
@@ -358,16 +363,18 @@ class Session:
         if label in self.commanded:
             raise ValueError(f"duplicate label {label}")
         self._call("label", label)
-        self.order.append(label)
         self.commanded[label] = commanded
         return commanded
 
     def set_error_state(self, value: int) -> None:
         self._call("error_state", value)
 
+    def override(self, command: int, reply: bytes) -> None:
+        """Answer the next TCP request with this command byte with `reply` instead."""
+        self._call("override", command, reply)
+
     def records(self) -> list[dict[str, Any]]:
-        rows = self._call("records")
-        return select_records(rows, self.commanded)
+        return select_records(self._call("records"), self.commanded)
 
     def close(self) -> None:
         self._call("stop")
@@ -375,32 +382,31 @@ class Session:
 
 
 def select_records(
-    rows: Sequence[tuple[str, Channel, Direction, bytes, str, int]],
-    commanded: dict[str, dict[str, Any]],
+    records: Sequence[Record], commanded: dict[str, dict[str, Any]]
 ) -> list[dict[str, Any]]:
-    """Keep all TCP traffic, and a few UDP input/output pairs per label: first, last, and
-    evenly spaced ones in between (mid-trajectory)."""
+    """Keep all TCP traffic, and a few UDP input/output pairs per label: the first, the last
+    and evenly spaced ones in between (mid-trajectory)."""
     counts: dict[str, int] = {}
-    for label, channel, direction, _, _, seq in rows:
-        if channel == "udp" and direction == "to_controller":
-            counts[label] = max(counts.get(label, 0), seq + 1)
+    for r in records:
+        if r.channel == "udp":
+            counts[r.label] = max(counts.get(r.label, 0), r.seq + 1)
     out = []
-    for label, channel, direction, data, message, seq in rows:
+    for r in records:
         row: dict[str, Any] = {
-            "label": label,
-            "channel": channel,
-            "direction": direction,
-            "message": message,
-            "hex": data.hex(),
+            "label": r.label,
+            "channel": r.channel,
+            "direction": r.direction,
+            "message": r.message,
+            "hex": r.data.hex(),
         }
-        if channel == "udp":
-            n = counts.get(label, 0)
-            keep = {round(k * (n - 1) / (UDP_SAMPLES_PER_LABEL - 1)) for k in range(
-                UDP_SAMPLES_PER_LABEL)} if n > UDP_SAMPLES_PER_LABEL else set(range(n))
-            if seq not in keep:
+        if r.channel == "udp":
+            n = counts[r.label]
+            k = UDP_SAMPLES_PER_LABEL - 1
+            keep = {round(i * (n - 1) / k) for i in range(k + 1)}
+            if r.seq not in keep:
                 continue
-            row |= {"seq": seq, "count": n}
-        row["commanded"] = commanded.get(label, {})
+            row |= {"seq": r.seq, "count": n, "peer_port": r.peer_port}
+        row["commanded"] = commanded.get(r.label, {})
         out.append(row)
     return out
 
@@ -415,41 +421,13 @@ def attempt(call: Callable[[], object]) -> str | None:
 
 
 def run_scenario(session: Session) -> None:
-    """Drive the real driver through every configuration write and every control mode."""
-    import trossen_arm as ta
-
-    logs: list[str] = []
-    ta.TrossenArmDriver.set_logger_backend(lambda lvl, name, msg: logs.append(f"{lvl.name}: {msg}"))
+    """Drive the real driver through every configuration read and write and every mode."""
+    # Note: TrossenArmDriver.set_logger_backend(<python callable>) makes 1.11.0 segfault at
+    # interpreter exit, so the driver logs to the console instead.
     follower = ta.StandardEndEffector.wxai_v0_follower
     driver = ta.TrossenArmDriver()
 
-    def view() -> dict[str, Any]:
-        """What the driver made of the controller's replies (checks our reply encoding)."""
-        return {
-            "joint_limits": [joint_limit_dict(x) for x in driver.get_joint_limits()],
-            "motor_parameters": motor_parameters_list(driver.get_motor_parameters()),
-            "links": [link_dict(x) for x in driver.get_links()],
-            "joints": [joint_dict(x) for x in driver.get_joints()],
-            "end_effector": end_effector_dict(driver.get_end_effector()),
-            "joint_characteristics": [
-                joint_characteristic_dict(x) for x in driver.get_joint_characteristics()
-            ],
-            "modes": [int(m) for m in driver.get_modes()],
-            "ip_method": int(driver.get_ip_method()),
-            "manual_ip": driver.get_manual_ip(),
-            "dns": driver.get_dns(),
-            "gateway": driver.get_gateway(),
-            "subnet": driver.get_subnet(),
-            "factory_reset_flag": driver.get_factory_reset_flag(),
-            "error_information": driver.get_error_information(),
-            "controller_version": driver.get_controller_version(),
-        }
-
-    def configure(clear_error: bool) -> None:
-        driver.configure(ta.Model.wxai_v0, follower, HOST, clear_error, 5.0)
-
-    # Connection and configuration reads.
-    c = session.step(
+    session.step(
         "configure",
         model=0,
         end_effector=end_effector_dict(follower),
@@ -458,14 +436,43 @@ def run_scenario(session: Session) -> None:
         modes=[0] * NUM_JOINTS,
         firmware=list(FIRMWARE),
     )
-    configure(False)
-    session.step("driver_view_after_configure")
-    c["driver_view"] = view()
+    driver.configure(ta.Model.wxai_v0, follower, HOST, False, 5.0)
 
-    # Every configuration write.
-    mp_ = ta.StandardMotorParameters.wxai_v0_20250509
-    session.step("set_motor_parameters", address=11, value=motor_parameters_list(mp_))
-    driver.set_motor_parameters(mp_)
+    # Every getter reads its address from the controller. "driver_value" is what the driver
+    # decoded from the reply, so a codec can be checked against the vendor's own decoding.
+    getters: list[tuple[str, int, Callable[[], Any]]] = [
+        ("joint_limits", 10, lambda: [joint_limit_dict(x) for x in driver.get_joint_limits()]),
+        ("motor_parameters", 11, lambda: motor_parameters_list(driver.get_motor_parameters())),
+        ("links", 12, lambda: [link_dict(x) for x in driver.get_links()]),
+        ("joints", 13, lambda: [joint_dict(x) for x in driver.get_joints()]),
+        ("end_effector", 9, lambda: end_effector_dict(driver.get_end_effector())),
+        (
+            "joint_characteristics",
+            6,
+            lambda: [joint_characteristic_dict(x) for x in driver.get_joint_characteristics()],
+        ),
+        ("modes", 8, lambda: [int(m) for m in driver.get_modes()]),
+        ("ip_method", 1, lambda: int(driver.get_ip_method())),
+        ("manual_ip", 2, driver.get_manual_ip),
+        ("dns", 3, driver.get_dns),
+        ("gateway", 4, driver.get_gateway),
+        ("subnet", 5, driver.get_subnet),
+        ("factory_reset_flag", 0, driver.get_factory_reset_flag),
+        ("error_information", 7, driver.get_error_information),
+    ]
+
+    def read_all(suffix: str = "") -> None:
+        for name, address, getter in getters:
+            step = session.step(f"get_{name}{suffix}", address=address)
+            step["driver_value"] = getter()
+
+    read_all()
+
+    # Every configuration write. Values differ from what the controller reported, and
+    # fields within a record differ from each other, so field-order mistakes show.
+    motor = ta.StandardMotorParameters.wxai_v0_20250509
+    session.step("set_motor_parameters", address=11, value=motor_parameters_list(motor))
+    driver.set_motor_parameters(motor)
 
     links = ta.StandardLinks.wxai_v0_20250509
     session.step("set_links", address=12, value=[link_dict(k) for k in links])
@@ -480,7 +487,7 @@ def run_scenario(session: Session) -> None:
         limit = ta.JointLimit()
         for name, v in zip(LIMIT_FIELDS, row, strict=True):
             setattr(limit, name, v)
-        limit.velocity_tolerance = 0.5 + 0.1 * i  # distinct, to catch field-order mistakes
+        limit.velocity_tolerance = 0.5 + 0.1 * i
         limits.append(limit)
     session.step("set_joint_limits", address=10, value=[joint_limit_dict(x) for x in limits])
     driver.set_joint_limits(limits)
@@ -505,8 +512,14 @@ def run_scenario(session: Session) -> None:
     # A copy of the leader with a distinctive tool frame, to see whether it is ever sent.
     # (ArrayDouble6(list) segfaults in 1.11.0, so fill it element by element.)
     leader = ta.EndEffector()
-    for name in ("palm", "finger_left", "finger_right", "offset_finger_left",
-                 "offset_finger_right", "pitch_circle_radius"):
+    for name in (
+        "palm",
+        "finger_left",
+        "finger_right",
+        "offset_finger_left",
+        "offset_finger_right",
+        "pitch_circle_radius",
+    ):
         setattr(leader, name, getattr(ta.StandardEndEffector.wxai_v0_leader, name))
     tool = ta.ArrayDouble6()
     for i, v in enumerate([0.11, 0.12, 0.13, 0.14, 0.15, 0.16]):
@@ -527,7 +540,8 @@ def run_scenario(session: Session) -> None:
         getattr(driver, f"set_{name}")(text)
     session.step("set_factory_reset_flag", address=0, value=True)
     driver.set_factory_reset_flag(True)
-    session.step("driver_view_after_sets")["driver_view"] = view()
+
+    read_all("_after_set")  # the controller echoes what was set; the driver decodes it
 
     # Modes and motion. Goals stay inside the default joint limits.
     def modes(label: str, mode: ta.Mode) -> None:
@@ -535,48 +549,72 @@ def run_scenario(session: Session) -> None:
         driver.set_all_modes(mode)
         time.sleep(0.05)
 
-    def motion(label: str, call: Callable[..., None], goals: list[float], **extra: Any) -> None:
-        session.step(label, modes=[int(driver.get_modes()[0])] * NUM_JOINTS, goal_time=0.5,
-                     goals=goals, start=list(driver.get_all_positions()), **extra)
+    def motion(label: str, mode: ta.Mode, call: Callable[..., None], goals: list[float]) -> None:
+        start = list(driver.get_all_positions())  # from the last UDP output, no TCP
+        session.step(
+            label,
+            modes=[int(mode)] * NUM_JOINTS,
+            goal_time=0.5,
+            goals=goals,
+            start_positions=start,
+            quantity=mode.name,
+        )
         call(goals, 0.5, True)
         time.sleep(0.05)
 
+    p, v = ta.Mode.position, ta.Mode.velocity
+    x, e = ta.Mode.external_effort, ta.Mode.effort
     modes("set_all_modes_idle", ta.Mode.idle)
-    modes("set_all_modes_position", ta.Mode.position)
-    motion("set_all_positions", driver.set_all_positions,
-           [0.3, 0.8, 0.9, -0.2, 0.25, 0.5, 0.02], quantity="position")
-    modes("set_all_modes_velocity", ta.Mode.velocity)
-    motion("set_all_velocities", driver.set_all_velocities,
-           [0.1, -0.1, 0.05, 0.2, -0.2, 0.3, 0.01], quantity="velocity")
-    motion("set_all_velocities_to_zero", driver.set_all_velocities, [0.0] * NUM_JOINTS,
-           quantity="velocity")
-    modes("set_all_modes_external_effort", ta.Mode.external_effort)
-    motion("set_all_external_efforts", driver.set_all_external_efforts,
-           [1.0, -2.0, 1.5, 0.3, -0.2, 0.1, 5.0], quantity="external_effort")
-    modes("set_all_modes_effort", ta.Mode.effort)
-    motion("set_all_efforts", driver.set_all_efforts,
-           [0.5, 3.0, 2.0, -0.4, 0.2, -0.1, 4.0], quantity="effort")
+    modes("set_all_modes_position", p)
+    motion("set_all_positions", p, driver.set_all_positions, [0.3, 0.8, 0.9, -0.2, 0.25, 0.5, 0.02])
+    modes("set_all_modes_velocity", v)
+    motion(
+        "set_all_velocities", v, driver.set_all_velocities, [0.1, -0.1, 0.05, 0.2, -0.2, 0.3, 0.01]
+    )
+    motion("set_all_velocities_to_zero", v, driver.set_all_velocities, [0.0] * NUM_JOINTS)
+    modes("set_all_modes_external_effort", x)
+    motion(
+        "set_all_external_efforts",
+        x,
+        driver.set_all_external_efforts,
+        [1.0, -2.0, 1.5, 0.3, -0.2, 0.1, 5.0],
+    )
+    modes("set_all_modes_effort", e)
+    motion("set_all_efforts", e, driver.set_all_efforts, [0.5, 3.0, 2.0, -0.4, 0.2, -0.1, 4.0])
     modes("set_all_modes_idle_again", ta.Mode.idle)
 
-    # An error reported in a UDP output makes the driver fetch the controller's log.
-    session.step("error_in_robot_output", error_state=15)
+    # An error in a UDP output makes the driver fetch the controller's log by itself.
+    session.step("get_log", error_state=15, log=LOG_TEXT)
     session.set_error_state(15)
-    time.sleep(0.1)
-    e = session.step("get_log", error_state=15, log=LOG_TEXT, call="set_all_modes(position)")
-    e["raised"] = attempt(lambda: driver.set_all_modes(ta.Mode.position))
-    e = session.step("get_error_information", error_state=15, log=LOG_TEXT)
-    e["raised"] = attempt(lambda: e.update(returned=driver.get_error_information()))
+    time.sleep(0.2)
+    c = session.step("command_while_error", call="set_all_modes(position)")
+    c["raised"] = attempt(lambda: driver.set_all_modes(ta.Mode.position))
+    c = session.step("get_error_information_while_error")
+    c["raised"] = attempt(lambda: c.update(driver_value=driver.get_error_information()))
 
     # clear_error() = cleanup() + configure(clear_error=True), which writes error_state 0.
-    session.step("clear_error", address=7, value=0, modes=[0] * NUM_JOINTS)
+    session.step(
+        "clear_error",
+        address=7,
+        value=0,
+        modes=[0] * NUM_JOINTS,
+        end_effector=end_effector_dict(follower),
+    )
     driver.clear_error()
 
-    session.step("cleanup_reboot", reboot_controller=True)
+    session.step("cleanup_reboot", reboot_controller=True, modes=[0] * NUM_JOINTS)
     driver.cleanup(reboot_controller=True)
     time.sleep(0.05)
     session.step("end")
-    for line in logs:
-        print("driver", line, file=sys.stderr)
+
+
+def to_json(doc: dict[str, Any]) -> str:
+    """One record per line: small diffs when the vectors are regenerated."""
+    meta = {k: v for k, v in doc.items() if k not in ("steps", "records")}
+    head = json.dumps(meta, indent=1)[:-2]
+    steps = ",\n".join(f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in doc["steps"].items())
+    rows = ",\n".join(f"  {json.dumps(r)}" for r in doc["records"])
+    return f'{head},\n "steps": {{\n{steps}\n }},\n "records": [\n{rows}\n ]\n}}\n'
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -598,10 +636,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         "driver": f"trossen_arm {version('trossen_arm')}",
         "captured": datetime.now(UTC).date().isoformat(),
         "generator": "python -m tests.vectors.capture",
-        "labels": session.order,
+        "steps": session.commanded,
         "records": records,
     }
-    args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    args.out.write_text(to_json(doc))
     print(f"wrote {len(records)} records to {args.out}")
     if failed:
         raise SystemExit(1)

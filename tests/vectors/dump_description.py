@@ -182,8 +182,7 @@ def description() -> dict[str, Any]:
         "links": [{"name": n, **link_dict(k)} for n, k in zip(LINK_NAMES, links, strict=True)],
         "joints": [{"name": n, **joint_dict(j)} for n, j in zip(JOINT_NAMES, joints, strict=True)],
         "end_effectors": {
-            name: end_effector_dict(getattr(ta.StandardEndEffector, name))
-            for name in END_EFFECTORS
+            name: end_effector_dict(getattr(ta.StandardEndEffector, name)) for name in END_EFFECTORS
         },
         "motor_parameters": {
             name: motor_parameters_list(getattr(ta.StandardMotorParameters, name))

@@ -1,0 +1,39 @@
+"""`python -m emulator` / `inerve-emulator`: serve emulated arm controllers until signalled."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import sys
+
+from .config import DaemonConfig, load
+from .logs import configure_logging
+from .server import Daemon
+
+
+async def serve(config: DaemonConfig) -> None:
+    daemon = Daemon(config)
+    await daemon.start()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    await stop.wait()
+    logging.getLogger("emulator").info("stopping", extra={"event": "stop"})
+    await daemon.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    config = load(argv)
+    configure_logging(config.log_level)
+    try:
+        asyncio.run(serve(config))
+    except OSError as exc:
+        logging.getLogger("emulator").error("cannot serve: %s", exc, extra={"event": "bind"})
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,242 @@
+"""One emulated arm: firmware + plant + its two impaired network directions, still sans-IO.
+
+The shell hands it bytes with the time they arrived and sends what it returns; the arm
+decides what reaches the firmware, when, and from whom. Telemetry counters live here
+because only here are both the wire and the firmware visible.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from ipaddress import IPv4Address
+from typing import Any
+
+import numpy as np
+
+from protocol.errors import ProtocolError
+from protocol.lab import ImpairmentSpec
+from protocol.wire import (
+    ErrorState,
+    HandshakeReply,
+    HandshakeRequest,
+    OutputRequest,
+    StatusReply,
+    UnknownConfigurationAddress,
+    UnknownMode,
+    UnknownUdpCommand,
+    decode_tcp_request,
+    decode_udp_request,
+    encode_robot_output,
+    encode_tcp_reply,
+)
+
+from .firmware import Firmware
+from .impairment import ImpairedLink, Scheduled
+from .logs import RateLimitedLog
+
+Address = tuple[str, int]
+Datagram = tuple[bytes, Address]
+
+
+@dataclass
+class ArmCounters:
+    udp_received: int = 0
+    udp_sent: int = 0
+    udp_foreign: int = 0
+    """Datagrams from an endpoint other than the handshake's: dropped, never seen by firmware."""
+    udp_malformed: int = 0
+    tcp_requests: int = 0
+    tcp_malformed: int = 0
+    tcp_refused: int = 0
+    handshakes: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+@dataclass
+class DelayRecord:
+    """One datagram's trip through the uplink, for the lab's ground-truth stream."""
+
+    sent_s: float
+    release_s: float
+    duplicate: bool
+
+
+@dataclass
+class Arm:
+    ip: str
+    firmware: Firmware
+    uplink: ImpairedLink[Datagram]
+    downlink: ImpairedLink[Datagram]
+    log: RateLimitedLog
+    counters: ArmCounters = field(default_factory=ArmCounters)
+    endpoint: Address | None = None
+    tcp_peer: Address | None = None
+    on_uplink: Callable[[Scheduled[Datagram]], None] | None = None
+
+    # --- TCP ------------------------------------------------------------------------------
+
+    def tcp_connect(self, peer: Address, now: float) -> bool:
+        """The controller accepts one driver at a time."""
+        if self.tcp_peer is not None:
+            self.counters.tcp_refused += 1
+            self.log.warning("tcp_refused", "refused a second TCP client %s:%d", *peer)
+            return False
+        self.tcp_peer = peer
+        return True
+
+    def tcp_disconnect(self, peer: Address, now: float) -> None:
+        if self.tcp_peer != peer:
+            return
+        self.tcp_peer = None
+        self.endpoint = None
+        self.firmware.connection_lost(now)
+
+    def tcp_payload(self, payload: bytes, now: float) -> bytes:
+        """One request payload in, one reply payload out (every request is answered)."""
+        self.counters.tcp_requests += 1
+        fw = self.firmware
+        try:
+            request = decode_tcp_request(payload)
+        except UnknownConfigurationAddress as exc:
+            self.counters.tcp_malformed += 1
+            self.log.warning("tcp_address", "%s", exc)
+            return encode_tcp_reply(fw.bad_address(exc.value))
+        except ProtocolError as exc:
+            self.counters.tcp_malformed += 1
+            self.log.warning("tcp_malformed", "%s", exc)
+            return encode_tcp_reply(StatusReply(fw.error_state))
+        if isinstance(request, HandshakeRequest):
+            self.counters.handshakes += 1
+            self.endpoint = (str(request.client_ip), request.udp_port)
+            fw.handshake(now)
+            self.log.info("handshake", "driver real-time endpoint %s:%d", *self.endpoint)
+            reply = HandshakeReply(fw.error_state, fw.settings.model, fw.settings.firmware)
+            return encode_tcp_reply(reply)
+        return encode_tcp_reply(fw.handle_tcp(request, now))
+
+    # --- UDP ------------------------------------------------------------------------------
+
+    def udp_datagram(self, data: bytes, source: Address, now: float) -> list[Datagram]:
+        """A datagram arrived at the daemon; it enters the uplink. Returns what is due now."""
+        self.counters.udp_received += 1
+        for entry in self.uplink.submit((data, source), now):
+            if self.on_uplink is not None:
+                self.on_uplink(entry)
+        return self.process(now)
+
+    def process(self, now: float) -> list[Datagram]:
+        """Deliver what the uplink releases by `now` and return what the downlink releases."""
+        fw = self.firmware
+        fw.publish(now)
+        for entry in self.uplink.due(now):
+            data, source = entry.packet
+            if source != self.endpoint:
+                self.counters.udp_foreign += 1
+                self.log.warning(
+                    "udp_foreign",
+                    "dropped a datagram from %s:%d (handshake names %s)",
+                    source[0],
+                    source[1],
+                    self.endpoint,
+                )
+                continue
+            output = self._answer(data, entry.release_s)
+            self.downlink.submit((encode_robot_output(output), source), entry.release_s)
+        out = [entry.packet for entry in self.downlink.due(now)]
+        self.counters.udp_sent += len(out)
+        return out
+
+    def _answer(self, data: bytes, now: float):  # type: ignore[no-untyped-def]
+        fw = self.firmware
+        try:
+            request = decode_udp_request(data)
+        except UnknownMode as exc:
+            self.counters.udp_malformed += 1
+            self.log.warning("udp_mode", "%s", exc)
+            return fw.reject_udp(
+                ErrorState.INVALID_MODE,
+                f"Invalid mode {exc.value} received for joint {exc.joint}",
+                now,
+            )
+        except UnknownUdpCommand as exc:
+            self.counters.udp_malformed += 1
+            self.log.warning("udp_command", "%s", exc)
+            return fw.reject_udp(
+                ErrorState.INVALID_ROBOT_COMMAND,
+                f"Invalid robot command indicator {exc.value} received",
+                now,
+            )
+        except ProtocolError as exc:
+            # A truncated or oversized input is not a command at all: answer, change nothing.
+            self.counters.udp_malformed += 1
+            self.log.warning("udp_malformed", "%s", exc)
+            return fw.reply(now)
+        return fw.handle_udp(None if isinstance(request, OutputRequest) else request, now)
+
+    # --- loop and lab --------------------------------------------------------------------
+
+    def tick(self, now: float) -> None:
+        self.firmware.tick(now)
+
+    def next_release(self) -> float | None:
+        times = [
+            t for t in (self.uplink.next_release(), self.downlink.next_release()) if t is not None
+        ]
+        return min(times) if times else None
+
+    def set_impairment(self, spec: ImpairmentSpec, direction: str) -> None:
+        if direction in ("uplink", "both"):
+            self.uplink.set_spec(spec)
+        if direction in ("downlink", "both"):
+            self.downlink.set_spec(spec)
+
+    def reset(self, now: float) -> None:
+        self.uplink.clear()
+        self.downlink.clear()
+        self.firmware.reset(now)
+
+    def status(self) -> dict[str, Any]:
+        fw = self.firmware
+        q, qd = fw.measured()
+        return {
+            "ip": self.ip,
+            "modes": [m.name.lower() for m in fw.config.modes],
+            "error_state": fw.error_state.name.lower(),
+            "error_information": fw.error_information(),
+            "endpoint": list(self.endpoint) if self.endpoint else None,
+            "positions": [float(x) for x in q],
+            "velocities": [float(x) for x in qd],
+            "firmware": asdict(fw.stats),
+            "counters": self.counters.as_dict(),
+            "uplink": {"impairment": self.uplink.spec.to_dict(), **self.uplink.counters.as_dict()},
+            "downlink": {
+                "impairment": self.downlink.spec.to_dict(),
+                **self.downlink.counters.as_dict(),
+            },
+        }
+
+    def ground_truth(self) -> dict[str, Any]:
+        fw = self.firmware
+        return {
+            "q": [float(x) for x in fw.plant.q],
+            "qd": [float(x) for x in fw.plant.qd],
+            "effort": [float(x) for x in fw.applied_effort],
+            "error_state": int(fw.error_state),
+        }
+
+
+def make_links(seed: int, arm_index: int, uplink: ImpairmentSpec, downlink: ImpairmentSpec):  # type: ignore[no-untyped-def]
+    """Independent, reproducible random streams per arm and direction."""
+    seq = np.random.SeedSequence([seed, arm_index])
+    up_seed, down_seed = seq.spawn(2)
+    return (
+        ImpairedLink[Datagram](uplink, np.random.default_rng(up_seed)),
+        ImpairedLink[Datagram](downlink, np.random.default_rng(down_seed)),
+    )
+
+
+def is_loopback(ip: str) -> bool:
+    return IPv4Address(ip).is_loopback

@@ -1,0 +1,140 @@
+"""The physics behind the controller, two of them behind one small interface.
+
+A plant holds the true joint state (physical coordinates, before any encoder offset or fault)
+and advances it under applied joint efforts. It never reads a clock: `step(effort, dt)`.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from protocol.description import ArmDescription
+from protocol.model import FINGER_JOINTS, JOINT_NAMES, PlantExtras, build_model
+
+NUM_JOINTS = 7
+
+
+class Plant(Protocol):
+    """Seven wire joints: six arm joints then the gripper (m, N)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+
+    def step(self, effort: np.ndarray, dt: float) -> None:
+        """Hold `effort` (Nm, N) constant for `dt` seconds."""
+
+    def reset(self, q0: np.ndarray | None = None) -> None: ...
+
+    def gravity_truth(self) -> np.ndarray:
+        """The true gravity torques at the current pose (ground truth for the lab channel)."""
+
+
+class DoubleIntegratorPlant:
+    """Each joint a unit inertia: effort is acceleration (rad/s²), integrated exactly (ZOH).
+
+    This is the lesson's plant; at 100 Hz it gives A = [[1, .01], [0, 1]], B = [5e-5, .01].
+    """
+
+    def __init__(self, q0: np.ndarray | None = None) -> None:
+        self.q = np.zeros(NUM_JOINTS)
+        self.qd = np.zeros(NUM_JOINTS)
+        self.reset(q0)
+
+    def reset(self, q0: np.ndarray | None = None) -> None:
+        self.q[:] = 0.0 if q0 is None else q0
+        self.qd[:] = 0.0
+
+    def step(self, effort: np.ndarray, dt: float) -> None:
+        self.q += self.qd * dt + 0.5 * effort * dt * dt
+        self.qd += effort * dt
+
+    def gravity_truth(self) -> np.ndarray:
+        return np.zeros(NUM_JOINTS)
+
+
+class MujocoPlant:
+    """The 6-DOF arm and gripper in MuJoCo, with armature, joint friction and a payload.
+
+    Built from the description the controller currently holds (`rebuild` keeps the state), so
+    writing links, joints or an end effector over the wire changes the physics too.
+    """
+
+    def __init__(
+        self,
+        description: ArmDescription,
+        extras: PlantExtras,
+        q0: np.ndarray | None = None,
+        coulomb_coef: np.ndarray | None = None,
+    ) -> None:
+        import mujoco
+
+        self._mujoco = mujoco
+        self.extras = extras
+        self._c0 = np.maximum(np.asarray(extras.frictionloss, dtype=float), 0.0)
+        self._c1 = np.zeros(NUM_JOINTS) if coulomb_coef is None else np.asarray(coulomb_coef)
+        self.q = np.zeros(NUM_JOINTS)
+        self.qd = np.zeros(NUM_JOINTS)
+        self._build(description)
+        self.reset(q0)
+
+    def _build(self, description: ArmDescription) -> None:
+        mujoco = self._mujoco
+        self.description = description
+        self.model = build_model(description, self.extras)
+        self.data = mujoco.MjData(self.model)
+        names = (*JOINT_NAMES, FINGER_JOINTS[0])
+        self._qadr = np.array([self.model.joint(n).qposadr[0] for n in names])
+        self._dadr = np.array([self.model.joint(n).dofadr[0] for n in names])
+        right = self.model.joint(FINGER_JOINTS[1])
+        self._right_q, self._right_d = right.qposadr[0], right.dofadr[0]
+
+    def rebuild(self, description: ArmDescription, extras: PlantExtras | None = None) -> None:
+        """A new body (links, end effector or payload) under the same joint state."""
+        q, qd = self.q.copy(), self.qd.copy()
+        if extras is not None:
+            self.extras = extras
+        self._build(description)
+        self._load(q, qd)
+
+    def _load(self, q: np.ndarray, qd: np.ndarray) -> None:
+        d = self.data
+        d.qpos[self._qadr] = q
+        d.qpos[self._right_q] = q[6]
+        d.qvel[self._dadr] = qd
+        d.qvel[self._right_d] = qd[6]
+        self._mujoco.mj_forward(self.model, d)
+        self._read()
+
+    def _read(self) -> None:
+        self.q[:] = self.data.qpos[self._qadr]
+        self.qd[:] = self.data.qvel[self._dadr]
+
+    def reset(self, q0: np.ndarray | None = None) -> None:
+        self._mujoco.mj_resetData(self.model, self.data)
+        self._load(np.zeros(NUM_JOINTS) if q0 is None else q0, np.zeros(NUM_JOINTS))
+
+    def step(self, effort: np.ndarray, dt: float) -> None:
+        d = self.data
+        # The vendor's friction model made physical: dry friction grows with the joint's load
+        # (here its gravity and Coriolis torque), so the firmware's compensation meets the
+        # friction it was calibrated against.
+        load = np.abs(d.qfrc_bias[self._dadr])
+        self.model.dof_frictionloss[self._dadr] = self._c0 + self._c1 * load
+        d.qfrc_applied[self._dadr] = effort
+        steps = max(1, round(dt / self.model.opt.timestep))
+        for _ in range(steps):
+            self._mujoco.mj_step(self.model, d)
+        self._read()
+
+    def gravity_truth(self) -> np.ndarray:
+        # qfrc_bias at zero velocity is gravity; the state's velocity is restored after.
+        d = self.data
+        saved = d.qvel.copy()
+        d.qvel[:] = 0.0
+        self._mujoco.mj_rne(self.model, d, 0, out := np.zeros(self.model.nv))
+        d.qvel[:] = saved
+        g = out[self._dadr].copy()
+        g[6] += out[self._right_d]
+        return g

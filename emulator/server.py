@@ -1,0 +1,544 @@
+"""The asyncio shell: sockets, the clock, and the lab control plane around the sans-IO arms.
+
+Everything that decides anything lives in `arm`, `firmware`, `plants` and `impairment`; this
+module moves bytes between sockets and those cores and tells them what time it is.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from protocol.description import standard_wxai_v0
+from protocol.errors import ProtocolError
+from protocol.lab import (
+    AdvanceRequest,
+    FaultRequest,
+    GetImpairmentRequest,
+    LabStream,
+    PayloadRequest,
+    ResetRequest,
+    SetImpairmentRequest,
+    StatusRequest,
+    SubscribeRequest,
+    WatchdogRequest,
+    error_reply,
+    ok_reply,
+    pack,
+    parse_request,
+)
+from protocol.model import ArmDynamics, PlantExtras
+from protocol.wire import FrameDecoder, FrameTooLarge, JointCharacteristic, frame
+
+from .arm import Address, Arm, Datagram, make_links
+from .clock import TickTiming, TimerFd, monotonic
+from .config import ArmConfig, DaemonConfig
+from .firmware import Firmware, FirmwareSettings, UnitInertia
+from .impairment import Scheduled
+from .logs import RateLimitedLog
+from .plants import DoubleIntegratorPlant, MujocoPlant
+
+log = logging.getLogger("emulator")
+SLOW_FRAME_S = 10.0
+"""A TCP frame that stays incomplete this long is a slow-loris: the connection is closed."""
+BARRIER_TIMEOUT_S = 5.0
+ARM_DAMPING = (0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 5.0)
+"""Unmodelled viscous friction of the real joints (N·m·s/rad; N·s/m for the gripper)."""
+
+
+def build_arm(cfg: ArmConfig, daemon: DaemonConfig, index: int) -> Arm:
+    """One arm from its configuration: the plant, the firmware's model of it, the links."""
+    boot = standard_wxai_v0(cfg.end_effector)
+    settings = FirmwareSettings(
+        rate_hz=daemon.rate_hz,
+        firmware=daemon.firmware,
+        watchdog_action=daemon.watchdog,
+        watchdog_timeout_s=daemon.watchdog_ms / 1e3,
+    )
+    rng = np.random.default_rng(np.random.SeedSequence([daemon.seed, index, 1]))
+    if cfg.plant == "double-integrator":
+        # A unit inertia per joint: no gravity, no friction, effort is acceleration.
+        neutral = JointCharacteristic(1.0, 0.01, 0.0, 0.0, 0.0, 0.0)
+        boot = boot.__class__(
+            **{**boot.__dict__, "joint_characteristics": (neutral,) * boot.num_joints}
+        )
+        plant: Any = DoubleIntegratorPlant()
+        factory: Any = lambda _desc: UnitInertia()  # noqa: E731
+    else:
+        chars = boot.joint_characteristics
+        extras = PlantExtras(
+            payload_kg=cfg.payload_kg,
+            frictionloss=tuple(max(c.friction_constant_term, 0.0) for c in chars),
+            # Bearings and gears damp a little more than the calibrated (zero) viscous term:
+            # without it a perfectly friction-compensated joint would coast forever.
+            damping=tuple(
+                c.friction_viscous_coef + b for c, b in zip(chars, ARM_DAMPING, strict=True)
+            ),
+            armature=(0.02, 0.02, 0.02, 0.004, 0.004, 0.004, 20.0),
+            timestep_s=1.0 / (2 * daemon.rate_hz),
+        )
+        plant = MujocoPlant(
+            boot, extras, coulomb_coef=np.array([c.friction_coulomb_coef for c in chars])
+        )
+        factory = ArmDynamics
+    firmware = Firmware(boot, plant, factory, settings, rng)
+    uplink, downlink = make_links(daemon.seed, index, cfg.uplink, cfg.downlink)
+    arm_log = RateLimitedLog(logging.getLogger("emulator.arm"), arm=cfg.ip)
+    return Arm(cfg.ip, firmware, uplink, downlink, arm_log)
+
+
+@dataclass
+class Subscription:
+    writer: asyncio.StreamWriter
+    rate_hz: float
+    topics: tuple[str, ...]
+    arm: int | None
+    next_s: float = 0.0
+    dropped: int = 0
+
+    def send(self, message: dict[str, Any]) -> None:
+        transport = self.writer.transport
+        if transport.is_closing():
+            return
+        if transport.get_write_buffer_size() > 1 << 20:
+            self.dropped += 1  # a slow subscriber loses samples, never stalls the loop
+            return
+        self.writer.write(pack(message))
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, daemon: Daemon, arm: Arm) -> None:
+        self.daemon, self.arm = daemon, arm
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
+        source: Address = (str(addr[0]), int(addr[1]))
+        now = self.daemon.now()
+        self.daemon.send(self.arm, self.arm.udp_datagram(data, source, now))
+        self.daemon.inputs_arrived()
+
+    def error_received(self, exc: Exception) -> None:
+        log.debug("udp error on %s: %s", self.arm.ip, exc)
+
+
+@dataclass
+class Daemon:
+    config: DaemonConfig
+    arms: list[Arm] = field(default_factory=list)
+    timing: TickTiming = field(default_factory=TickTiming)
+    virtual_now: float = 0.0
+    _tick_index: int = 0
+    _udp: dict[str, _UdpProtocol] = field(default_factory=dict)
+    _servers: list[asyncio.AbstractServer] = field(default_factory=list)
+    _subscriptions: list[Subscription] = field(default_factory=list)
+    _arrivals: asyncio.Event = field(default_factory=asyncio.Event)
+    _advance_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+    _tick_timer: TimerFd | None = None
+    _release_timer: TimerFd | None = None
+    _t0: float = 0.0
+    _stopped: asyncio.Event = field(default_factory=asyncio.Event)
+    lab_address: tuple[str, int] | None = None
+
+    def __post_init__(self) -> None:
+        self.arms = [build_arm(a, self.config, i) for i, a in enumerate(self.config.arms)]
+        for i, arm in enumerate(self.arms):
+            arm.on_uplink = lambda entry, i=i: self._datagram_record(i, entry)
+
+    @property
+    def virtual(self) -> bool:
+        return self.config.clock == "virtual"
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.config.rate_hz
+
+    def now(self) -> float:
+        return self.virtual_now if self.virtual else monotonic()
+
+    # --- lifecycle -----------------------------------------------------------------------
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        for arm in self.arms:
+            _, udp = await loop.create_datagram_endpoint(
+                lambda arm=arm: _UdpProtocol(self, arm), local_addr=(arm.ip, self.config.udp_port)
+            )
+            self._udp[arm.ip] = udp  # type: ignore[assignment]
+            server = await asyncio.start_server(
+                lambda r, w, arm=arm: self._serve_tcp(arm, r, w), arm.ip, self.config.tcp_port
+            )
+            self._servers.append(server)
+        lab = await asyncio.start_server(
+            self._serve_lab, self.config.lab_host, self.config.lab_port
+        )
+        self._servers.append(lab)
+        self.lab_address = lab.sockets[0].getsockname()[:2]
+        if not self.virtual:
+            self._start_realtime(loop)
+        log.info(
+            "serving %d arm(s) on %s, lab on %s:%d, %s clock at %g Hz, firmware %s",
+            len(self.arms),
+            ", ".join(a.ip for a in self.arms),
+            *self.lab_address,
+            self.config.clock,
+            self.config.rate_hz,
+            self.config.firmware,
+            extra={"event": "start"},
+        )
+
+    def _start_realtime(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._tick_timer = TimerFd()
+        self._release_timer = TimerFd()
+        self._t0 = monotonic() + 0.01
+        self._tick_timer.arm(self._t0, self.period_s)
+        loop.add_reader(self._tick_timer.fd, self._on_tick_timer)
+        loop.add_reader(self._release_timer.fd, self._on_release_timer)
+
+    async def stop(self) -> None:
+        loop = asyncio.get_running_loop()
+        for timer in (self._tick_timer, self._release_timer):
+            if timer is not None:
+                loop.remove_reader(timer.fd)
+                timer.close()
+        self._tick_timer = self._release_timer = None
+        for server in self._servers:
+            server.close()
+        for sub in self._subscriptions:
+            sub.writer.close()
+        for udp in self._udp.values():
+            if udp.transport is not None:
+                udp.transport.close()
+        for server in self._servers:
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(server.wait_closed(), 0.5)
+        self._stopped.set()
+
+    # --- time ----------------------------------------------------------------------------
+
+    def _on_tick_timer(self) -> None:
+        assert self._tick_timer is not None
+        expirations = self._tick_timer.expirations()
+        if expirations == 0:
+            return
+        wake = monotonic()
+        for k in range(expirations):
+            self._tick_index += 1
+            nominal = self._t0 + (self._tick_index - 1) * self.period_s
+            self._run_tick(nominal)
+            if k == expirations - 1:
+                self.timing.record(wake - nominal, expirations - 1)
+        self._rearm_release()
+
+    def _on_release_timer(self) -> None:
+        assert self._release_timer is not None
+        if self._release_timer.expirations():
+            now = monotonic()
+            for arm in self.arms:
+                self.send(arm, arm.process(now))
+            self._rearm_release()
+
+    def _rearm_release(self) -> None:
+        """Precise delivery of delayed datagrams, rather than at the next 2 ms tick."""
+        if self._release_timer is None:
+            return
+        times = [t for t in (arm.next_release() for arm in self.arms) if t is not None]
+        if times:
+            self._release_timer.arm(min(times))
+        else:
+            self._release_timer.disarm()
+
+    def _run_tick(self, t: float) -> None:
+        for arm in self.arms:
+            self.send(arm, arm.process(t))
+            arm.tick(t)
+        if self._subscriptions:
+            self._stream(t)
+
+    def run_until(self, target: float) -> None:
+        """Virtual clock: every tick and release up to `target` (ticks at `target` wait)."""
+        eps = 1e-9
+        while True:
+            t_tick = self._tick_index * self.period_s
+            releases = [t for t in (a.next_release() for a in self.arms) if t is not None]
+            t_release = min(releases) if releases else math.inf
+            if t_tick < target - eps and t_tick <= t_release + eps:
+                self.virtual_now = max(self.virtual_now, t_tick)
+                self._run_tick(t_tick)
+                self._tick_index += 1
+                self.timing.record(0.0, 0)
+            elif t_release <= target + eps:
+                self.virtual_now = max(self.virtual_now, t_release)
+                for arm in self.arms:
+                    self.send(arm, arm.process(self.virtual_now))
+            else:
+                break
+        self.virtual_now = target
+        for arm in self.arms:
+            self.send(arm, arm.process(target))
+
+    def send(self, arm: Arm, datagrams: list[Datagram]) -> None:
+        udp = self._udp.get(arm.ip)
+        if udp is None or udp.transport is None:
+            return
+        for data, address in datagrams:
+            udp.transport.sendto(data, address)
+
+    def inputs_arrived(self) -> None:
+        self._arrivals.set()
+        if not self.virtual:
+            self._rearm_release()
+
+    # --- TCP configuration channel -------------------------------------------------------
+
+    async def _serve_tcp(
+        self, arm: Arm, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
+        peer = writer.get_extra_info("peername")
+        peer = (str(peer[0]), int(peer[1]))
+        if not arm.tcp_connect(peer, self.now()):
+            writer.close()
+            return
+        decoder = FrameDecoder()
+        try:
+            while True:
+                timeout = SLOW_FRAME_S if decoder.pending else None
+                try:
+                    chunk = await asyncio.wait_for(reader.read(4096), timeout)
+                except TimeoutError:
+                    arm.log.warning(
+                        "tcp_slow",
+                        "closed %s:%d: a frame stayed incomplete %.0f s",
+                        *peer,
+                        SLOW_FRAME_S,
+                    )
+                    break
+                if not chunk:
+                    break
+                try:
+                    payloads = list(decoder.feed(chunk))
+                except FrameTooLarge as exc:
+                    arm.counters.tcp_malformed += 1
+                    arm.log.warning("tcp_oversized", "closed %s:%d: %s", peer[0], peer[1], exc)
+                    break
+                reboot = False
+                for payload in payloads:
+                    writer.write(frame(arm.tcp_payload(payload, self.now())))
+                    reboot = reboot or payload[:1] == b"\x06"
+                await writer.drain()
+                if reboot:
+                    break  # the controller restarts: the driver must reconnect
+        except (ConnectionError, OSError) as exc:
+            arm.log.info("tcp_lost", "connection %s:%d lost: %s", peer[0], peer[1], exc)
+        finally:
+            arm.tcp_disconnect(peer, self.now())
+            writer.close()
+
+    # --- lab control plane ----------------------------------------------------------------
+
+    async def _serve_lab(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        stream = LabStream()
+        try:
+            while chunk := await reader.read(65536):
+                try:
+                    messages = list(stream.feed(chunk))
+                except ProtocolError as exc:
+                    writer.write(pack(error_reply(str(exc))))
+                    await writer.drain()
+                    break  # the stream cannot be resynchronised after bad msgpack
+                for message in messages:
+                    writer.write(pack(await self.lab_request(message, writer)))
+                await writer.drain()
+        except (ConnectionError, OSError):
+            pass
+        finally:
+            self._subscriptions = [s for s in self._subscriptions if s.writer is not writer]
+            writer.close()
+
+    def _arm_index(self, selector: int | str | None) -> int:
+        if selector is None:
+            return 0
+        if isinstance(selector, int):
+            if selector >= len(self.arms):
+                raise ProtocolError(f"arm: index {selector} but {len(self.arms)} arm(s) served")
+            return selector
+        for i, arm in enumerate(self.arms):
+            if arm.ip == selector:
+                return i
+        raise ProtocolError(f"arm: no arm at {selector!r}")
+
+    async def lab_request(
+        self, message: Any, writer: asyncio.StreamWriter | None = None
+    ) -> dict[str, Any]:
+        """Answer one lab message; no exception escapes (the reply says what went wrong)."""
+        request_id = message.get("id") if isinstance(message, dict) else None
+        if self.config.lab_token is not None and (
+            not isinstance(message, dict) or message.get("token") != self.config.lab_token
+        ):
+            return error_reply("token: missing or wrong lab token", request_id)
+        try:
+            request = parse_request(message)
+            return ok_reply(request_id, **(await self._dispatch(request, writer)))
+        except ProtocolError as exc:
+            return error_reply(str(exc), request_id)
+        except Exception as exc:  # a bug must not take the daemon down; say what it was
+            log.exception("lab request failed", extra={"event": "lab_bug"})
+            return error_reply(f"internal error: {type(exc).__name__}: {exc}", request_id)
+
+    async def _dispatch(self, request: Any, writer: asyncio.StreamWriter | None) -> dict[str, Any]:
+        if isinstance(request, StatusRequest):
+            arms = self.arms if request.arm is None else [self.arms[self._arm_index(request.arm)]]
+            return {
+                "clock": self.config.clock,
+                "now_s": self.now(),
+                "rate_hz": self.config.rate_hz,
+                "firmware": str(self.config.firmware),
+                "timing": self.timing.summary(),
+                "arms": [a.status() for a in arms],
+            }
+        arm = self.arms[self._arm_index(getattr(request, "arm", None))]
+        if isinstance(request, GetImpairmentRequest):
+            return {"uplink": arm.uplink.spec.to_dict(), "downlink": arm.downlink.spec.to_dict()}
+        if isinstance(request, SetImpairmentRequest):
+            arm.set_impairment(request.spec, request.direction)
+            arm.log.info(
+                "impairment", "%s impairment now %s", request.direction, request.spec.to_dict()
+            )
+            return {"uplink": arm.uplink.spec.to_dict(), "downlink": arm.downlink.spec.to_dict()}
+        if isinstance(request, ResetRequest):
+            arm.reset(self.now())
+            return {}
+        if isinstance(request, AdvanceRequest):
+            return await self._advance(request, arm)
+        if isinstance(request, PayloadRequest):
+            plant = arm.firmware.plant
+            if not isinstance(plant, MujocoPlant):
+                raise ProtocolError("payload: the double-integrator plant has no payload")
+            plant.rebuild(arm.firmware.config.desc, _with_payload(plant.extras, request.kg))
+            return {"payload_kg": request.kg}
+        if isinstance(request, FaultRequest):
+            return _apply_fault(arm, request)
+        if isinstance(request, WatchdogRequest):
+            fw = arm.firmware
+            fw.settings = fw.settings.__class__(
+                **{
+                    **fw.settings.__dict__,
+                    "watchdog_action": request.action,
+                    "watchdog_timeout_s": request.timeout_ms / 1e3,
+                }
+            )
+            return {"watchdog": request.action, "timeout_ms": request.timeout_ms}
+        if isinstance(request, SubscribeRequest):
+            if writer is None:
+                raise ProtocolError("subscribe: needs a connection to stream on")
+            index = None if request.arm is None else self._arm_index(request.arm)
+            self._subscriptions.append(
+                Subscription(writer, request.rate_hz, request.topics, index, self.now())
+            )
+            return {"subscribed": list(request.topics), "rate_hz": request.rate_hz}
+        raise ProtocolError(f"unhandled request {request!r}")  # pragma: no cover
+
+    async def _advance(self, request: AdvanceRequest, arm: Arm) -> dict[str, Any]:
+        if not self.virtual:
+            raise ProtocolError("advance: the daemon runs the realtime clock (--clock virtual)")
+        async with self._advance_lock:
+            if request.expect_inputs is not None:
+                deadline = asyncio.get_running_loop().time() + BARRIER_TIMEOUT_S
+                while arm.counters.udp_received < request.expect_inputs:
+                    self._arrivals.clear()
+                    remaining = deadline - asyncio.get_running_loop().time()
+                    if remaining <= 0:
+                        raise ProtocolError(
+                            f"advance: expected {request.expect_inputs} real-time datagrams, "
+                            f"received {arm.counters.udp_received} within {BARRIER_TIMEOUT_S:.0f} s"
+                        )
+                    with contextlib.suppress(asyncio.TimeoutError):
+                        await asyncio.wait_for(self._arrivals.wait(), remaining)
+            self.run_until(self.virtual_now + request.dt_s)
+        return {"now_s": self.virtual_now, "ticks": self._tick_index}
+
+    # --- ground truth stream --------------------------------------------------------------
+
+    def _stream(self, t: float) -> None:
+        for sub in self._subscriptions:
+            if "joints" not in sub.topics or t + 1e-9 < sub.next_s:
+                continue
+            sub.next_s = max(sub.next_s + 1.0 / sub.rate_hz, t)
+            for i, arm in enumerate(self.arms):
+                if sub.arm is None or sub.arm == i:
+                    sub.send(
+                        {
+                            "type": "joints",
+                            "arm": i,
+                            "t": t,
+                            "lateness_s": self.timing.lateness_s[-1]
+                            if self.timing.lateness_s
+                            else 0.0,
+                            **arm.ground_truth(),
+                        }
+                    )
+
+    def _datagram_record(self, index: int, entry: Scheduled[Datagram]) -> None:
+        for sub in self._subscriptions:
+            if "datagrams" in sub.topics and (sub.arm is None or sub.arm == index):
+                sub.send(
+                    {
+                        "type": "datagram",
+                        "arm": index,
+                        "direction": "uplink",
+                        "sent_s": entry.sent_s,
+                        "release_s": entry.release_s,
+                        "duplicate": entry.duplicate,
+                    }
+                )
+
+    async def wait_stopped(self) -> None:
+        await self._stopped.wait()
+
+
+def _with_payload(extras: PlantExtras, kg: float) -> PlantExtras:
+    return PlantExtras(**{**extras.__dict__, "payload_kg": kg})
+
+
+def _apply_fault(arm: Arm, request: FaultRequest) -> dict[str, Any]:
+    faults = arm.firmware.faults
+    joint = request.joint
+    if request.kind != "all" and joint is None:
+        raise ProtocolError(f"fault {request.kind}: needs a joint")
+    if joint is not None and joint >= 7:
+        raise ProtocolError(f"fault: joint {joint} but the arm has 7")
+    kinds = (
+        ("free_spin", "overheat", "encoder_noise", "encoder_bias", "stuck")
+        if request.kind == "all"
+        else (request.kind,)
+    )
+    inject = request.action == "inject"
+    for kind in kinds:
+        joints = range(7) if joint is None else [joint]
+        for j in joints:
+            if kind == "free_spin":
+                (faults.free_spin.add if inject else faults.free_spin.discard)(j)
+            elif kind == "stuck":
+                (faults.stuck.add if inject else faults.stuck.discard)(j)
+            elif kind == "overheat":
+                faults.heat_w[j] = request.params.get("rate", 1.0) if inject else 0.0
+            elif kind == "encoder_noise":
+                faults.encoder_noise_std[j] = request.params.get("std", 0.001) if inject else 0.0
+            elif kind == "encoder_bias":
+                faults.encoder_bias[j] = request.params.get("bias", 0.01) if inject else 0.0
+    arm.log.info("fault", "%s %s on joint %s", request.action, request.kind, joint)
+    return {
+        "free_spin": sorted(faults.free_spin),
+        "stuck": sorted(faults.stuck),
+        "encoder_noise_std": faults.encoder_noise_std.tolist(),
+        "encoder_bias": faults.encoder_bias.tolist(),
+        "heat": faults.heat_w.tolist(),
+    }
