@@ -286,7 +286,7 @@ class Firmware:
             self._set_configuration(request.address, request.value)
             return StatusReply(self.error_state)
         if isinstance(request, GetLogRequest):
-            return LogReply(self.error_state, self.log_text())
+            return LogReply(self.log_text())
         if isinstance(request, SetHomeRequest):
             self._set_home()
         elif isinstance(request, UpdateDefaultEepromRequest):

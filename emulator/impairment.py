@@ -28,8 +28,8 @@ What is modelled, and where it departs from netem (`sch_netem.c`, iproute2's tab
   (netem's loss correlation distorts the loss rate; use Gilbert-Elliott for bursts).
 * Loss ``gilbert_elliott``: netem's ``loss gemodel p r 1-h 1-k`` chain, stepped once per
   packet: the loss is decided by the state the packet found, then the chain moves.
-  ge_p_pct = p (good→bad), ge_r_pct = r (bad→good), ge_h_pct = the *loss* probability in the
-  bad state (netem's 1-h), ge_k_pct = the loss probability in the good state (netem's 1-k).
+  ge_p_pct = p (good→bad), ge_r_pct = r (bad→good), ge_loss_bad_pct = the *loss* probability in the
+  bad state (netem's 1-h), ge_loss_good_pct = the loss probability in the good state (netem's 1-k).
   Stationary loss = (p·h' + r·k') / (p + r) with h', k' those loss probabilities; when only
   the bad state loses, bursts last 1/r packets on average. `loss_pct` is ignored here.
 * Duplicate: a surviving packet is copied with probability duplicate_pct; the copy takes its
@@ -153,8 +153,8 @@ class ImpairedLink(Generic[T]):
         self._ge = spec.loss_model == "gilbert_elliott"
         self._ge_p = spec.ge_p_pct / 100.0
         self._ge_r = spec.ge_r_pct / 100.0
-        self._ge_h = spec.ge_h_pct / 100.0
-        self._ge_k = spec.ge_k_pct / 100.0
+        self._ge_h = spec.ge_loss_bad_pct / 100.0
+        self._ge_k = spec.ge_loss_good_pct / 100.0
         self._dup = spec.duplicate_pct / 100.0
         self._reorder = spec.reorder
         self._refresh()

@@ -37,7 +37,7 @@ from protocol.model import ArmDynamics, PlantExtras
 from protocol.wire import FrameDecoder, FrameTooLarge, JointCharacteristic, frame
 
 from .arm import Address, Arm, Datagram, make_links
-from .clock import TickTiming, TimerFd, monotonic
+from protocol.timerfd import TickTiming, TimerFd, monotonic
 from .config import ArmConfig, DaemonConfig
 from .firmware import Firmware, FirmwareSettings, UnitInertia
 from .impairment import Scheduled
@@ -48,6 +48,8 @@ log = logging.getLogger("emulator")
 SLOW_FRAME_S = 10.0
 """A TCP frame that stays incomplete this long is a slow-loris: the connection is closed."""
 BARRIER_TIMEOUT_S = 5.0
+STICTION_MARGIN = 1.25
+STICTION_FLOOR = (0.02, 0.02, 0.02, 0.02, 0.02, 0.02, 0.5)
 ARM_DAMPING = (0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 5.0)
 """Unmodelled viscous friction of the real joints (N·m·s/rad; N·s/m for the gripper)."""
 
@@ -74,7 +76,12 @@ def build_arm(cfg: ArmConfig, daemon: DaemonConfig, index: int) -> Arm:
         chars = boot.joint_characteristics
         extras = PlantExtras(
             payload_kg=cfg.payload_kg,
-            frictionloss=tuple(max(c.friction_constant_term, 0.0) for c in chars),
+            # True dry friction a little above the calibrated term (calibration is never exact),
+            # so that compensation never overshoots friction and a released joint settles.
+            frictionloss=tuple(
+                STICTION_MARGIN * max(c.friction_constant_term, 0.0) + STICTION_FLOOR[j]
+                for j, c in enumerate(chars)
+            ),
             # Bearings and gears damp a little more than the calibrated (zero) viscous term:
             # without it a perfectly friction-compensated joint would coast forever.
             damping=tuple(

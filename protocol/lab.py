@@ -66,8 +66,9 @@ class ImpairmentSpec:
     """One direction of one arm's network path, in tc-netem's vocabulary.
 
     `correlation_pct` ties each jitter draw to the previous one (netem's delay correlation).
-    Gilbert–Elliott loss uses netem's four parameters: p (good→bad), r (bad→good), and the
-    loss probabilities 1−h in the bad state and k in the good state.
+    Gilbert–Elliott loss uses netem's four parameters (`loss gemodel p r 1-h 1-k`): p (good→bad),
+    r (bad→good), and the loss probabilities in the bad state (netem's 1−h, default 100 %) and
+    in the good state (netem's 1−k, default 0 %).
     """
 
     delay_ms: float = 0.0
@@ -78,8 +79,8 @@ class ImpairmentSpec:
     loss_model: str = "random"
     ge_p_pct: float = 0.0
     ge_r_pct: float = 100.0
-    ge_h_pct: float = 0.0
-    ge_k_pct: float = 0.0
+    ge_loss_bad_pct: float = 100.0
+    ge_loss_good_pct: float = 0.0
     duplicate_pct: float = 0.0
     reorder: bool = False
 
@@ -103,8 +104,8 @@ class ImpairmentSpec:
             loss_model=_choice(obj, "loss_model", "random", LOSS_MODELS),
             ge_p_pct=_number(obj, "ge_p_pct", 0.0, *pct),
             ge_r_pct=_number(obj, "ge_r_pct", 100.0, *pct),
-            ge_h_pct=_number(obj, "ge_h_pct", 0.0, *pct),
-            ge_k_pct=_number(obj, "ge_k_pct", 0.0, *pct),
+            ge_loss_bad_pct=_number(obj, "ge_loss_bad_pct", 100.0, *pct),
+            ge_loss_good_pct=_number(obj, "ge_loss_good_pct", 0.0, *pct),
             duplicate_pct=_number(obj, "duplicate_pct", 0.0, *pct),
             reorder=reorder,
         )

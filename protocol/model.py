@@ -146,6 +146,9 @@ def build_spec(
         joint.armature = float(extras.armature[j])
         joint.damping = [float(extras.damping[j]), 0.0, 0.0]  # linear term of the polynomial
         joint.frictionloss = float(extras.frictionloss[j])
+        # Stiff dry friction: MuJoCo's default soft friction lets a joint creep under any load.
+        joint.solref_friction = [2 * extras.timestep_s, 1.0]
+        joint.solimp_friction = [0.99, 0.999, 0.001, 0.5, 2.0]
     right = spec.joint(FINGER_JOINTS[1])
     right.armature = float(extras.armature[6])
     if mirror_gripper:

@@ -228,7 +228,8 @@ class ConfigurationReply:
 
 @dataclass(frozen=True)
 class LogReply:
-    error_state: ErrorState
+    """The one reply without an error-state byte: the driver reads text up to the NUL."""
+
     text: str
 
 
@@ -246,14 +247,14 @@ def _error_state(payload: bytes) -> ErrorState:
 
 def encode_tcp_reply(reply: TcpReply, num_joints: int = NUM_JOINTS) -> bytes:
     """Encode a reply payload (without the length prefix)."""
+    if isinstance(reply, LogReply):
+        return reply.text.encode("utf-8", "replace").replace(b"\0", b" ") + b"\0"
     head = bytes([reply.error_state])
     match reply:
         case HandshakeReply(_, model, fw):
             return head + bytes([model, fw.major, fw.minor, fw.patch])
         case ConfigurationReply(_, address, value):
             return head + encode_configuration(address, value, num_joints)
-        case LogReply(_, text):
-            return head + text.encode("utf-8", "replace").replace(b"\0", b" ") + b"\0"
         case StatusReply():
             return head
     raise TypeError(f"not a TCP reply: {reply!r}")
@@ -265,6 +266,10 @@ def decode_tcp_reply(request: TcpRequest, payload: bytes, num_joints: int = NUM_
     A get_configuration reply that carries only an error state (the controller refused the
     address) decodes to a `StatusReply`.
     """
+    if isinstance(request, GetLogRequest):
+        if not payload.endswith(b"\0"):
+            raise WrongLength("log reply", "text terminated by NUL", payload)
+        return LogReply(payload[:-1].decode("utf-8", "replace"))
     error_state = _error_state(payload)
     if isinstance(request, HandshakeRequest):
         if len(payload) != 5:
@@ -279,11 +284,6 @@ def decode_tcp_reply(request: TcpRequest, payload: bytes, num_joints: int = NUM_
             return StatusReply(error_state)
         value = decode_configuration(request.address, payload[1:], num_joints)
         return ConfigurationReply(error_state, request.address, value)
-    if isinstance(request, GetLogRequest):
-        body = payload[1:]
-        if not body.endswith(b"\0"):
-            raise WrongLength("log reply", "text terminated by NUL", payload)
-        return LogReply(error_state, body[:-1].decode("utf-8", "replace"))
     if len(payload) != 1:
         raise WrongLength("status reply", 1, payload)
     return StatusReply(error_state)

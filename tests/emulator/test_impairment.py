@@ -144,7 +144,7 @@ def test_gilbert_elliott_loss_is_bursty_at_the_stationary_rate(
     p: float, r: float, h: float, k: float
 ) -> None:
     n = 200_000
-    lnk = link(loss_model="gilbert_elliott", ge_p_pct=p, ge_r_pct=r, ge_h_pct=h, ge_k_pct=k)
+    lnk = link(loss_model="gilbert_elliott", ge_p_pct=p, ge_r_pct=r, ge_loss_bad_pct=h, ge_loss_good_pct=k)
     lost = np.array([not lnk.submit(i, i * PERIOD) for i in range(n)])
     stationary = (p * h + r * k) / (p + r) / 100.0
     assert abs(lost.mean() - stationary) < 0.1 * stationary
@@ -156,7 +156,7 @@ def test_gilbert_elliott_loss_is_bursty_at_the_stationary_rate(
 
 
 def test_gilbert_elliott_without_transitions_loses_nothing() -> None:
-    lnk = link(loss_model="gilbert_elliott", loss_pct=50.0, ge_p_pct=0.0, ge_h_pct=100.0)
+    lnk = link(loss_model="gilbert_elliott", loss_pct=50.0, ge_p_pct=0.0, ge_loss_bad_pct=100.0)
     assert len(run(lnk, 1_000)) == 1_000
 
 
@@ -245,8 +245,8 @@ def test_same_seed_same_schedule() -> None:
         "loss_model": "gilbert_elliott",
         "ge_p_pct": 3.0,
         "ge_r_pct": 30.0,
-        "ge_h_pct": 80.0,
-        "ge_k_pct": 1.0,
+        "ge_loss_bad_pct": 80.0,
+        "ge_loss_good_pct": 1.0,
         "duplicate_pct": 5.0,
         "reorder": True,
     }
@@ -278,8 +278,8 @@ specs = st.builds(
     loss_model=st.sampled_from(["random", "gilbert_elliott"]),
     ge_p_pct=pct,
     ge_r_pct=pct,
-    ge_h_pct=pct,
-    ge_k_pct=pct,
+    ge_loss_bad_pct=pct,
+    ge_loss_good_pct=pct,
     duplicate_pct=pct,
     reorder=st.booleans(),
 )

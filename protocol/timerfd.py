@@ -1,8 +1,9 @@
-"""The only module that owns time: a Linux timerfd for realtime, a counter for virtual time.
+"""A Linux timerfd: the precise periodic wake-up both the emulator and the host loop use.
 
 asyncio's own timers are too coarse for a 2 ms loop (measured here: `asyncio.sleep` pacing is
 late by p50 0.63 ms, p99 1.18 ms); a timerfd armed on absolute CLOCK_MONOTONIC deadlines and
-watched with `loop.add_reader` wakes within about 0.1 ms and reports every overrun.
+watched with `loop.add_reader` wakes within about 0.1 ms and reports every overrun. The
+caller passes absolute deadlines; nothing here decides what time it is for a model.
 """
 
 from __future__ import annotations

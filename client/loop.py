@@ -1,0 +1,212 @@
+"""A fixed-rate host loop: observe, compute, command — at 100 Hz by default.
+
+The same loop runs against the realtime emulator (or a real arm), paced by a timerfd, and
+against the emulator's virtual clock in lockstep over the lab channel: per host tick it polls
+the output, lets the daemon process that poll (`advance(0)` with the datagram barrier), reads
+every output that has arrived, hands the newest to the controller, sends the command, and
+advances one host period. Both paths cross the real UDP socket.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from protocol.timerfd import TimerFd
+from protocol.wire import ErrorState, RobotInput, RobotOutput
+
+from .driver import ArmDriver, ConnectionLost, Reception
+from .lab import LabClient
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the controller knows at a host tick: the newest output and when it was taken."""
+
+    t_s: float
+    """Host time of this tick, from the loop's start."""
+    q: np.ndarray
+    qd: np.ndarray
+    effort: np.ndarray
+    error_state: ErrorState
+    sample_us: int
+    """The controller's timestamp of the sample (its clock, µs)."""
+
+
+class Controller(Protocol):
+    def reset(self) -> None: ...
+
+    def __call__(self, obs: Observation) -> RobotInput: ...
+
+
+@dataclass
+class Trace:
+    """Every host tick, as arrays: time, state, reference, command, RTT and timing."""
+
+    rate_hz: float
+    t: list[float] = field(default_factory=list)
+    q: list[np.ndarray] = field(default_factory=list)
+    qd: list[np.ndarray] = field(default_factory=list)
+    reference: list[np.ndarray] = field(default_factory=list)
+    command: list[np.ndarray] = field(default_factory=list)
+    rtt_ms: list[float] = field(default_factory=list)
+    lateness_ms: list[float] = field(default_factory=list)
+    deadline_misses: int = 0
+    stale_ticks: int = 0
+    error_state: ErrorState = ErrorState.NONE
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "t": np.array(self.t),
+            "q": np.array(self.q),
+            "qd": np.array(self.qd),
+            "reference": np.array(self.reference),
+            "command": np.array(self.command),
+            "rtt_ms": np.array(self.rtt_ms),
+            "lateness_ms": np.array(self.lateness_ms),
+        }
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def _observation(t_s: float, output: RobotOutput) -> Observation:
+    j = output.joints
+    return Observation(
+        t_s,
+        np.array([x.position for x in j]),
+        np.array([x.velocity for x in j]),
+        np.array([x.effort for x in j]),
+        output.error_state,
+        output.timestamp_us,
+    )
+
+
+def _command_vector(cmd: RobotInput) -> np.ndarray:
+    return np.array([j.values[0] for j in cmd.joints])
+
+
+@dataclass
+class HostLoop:
+    driver: ArmDriver
+    controller: Controller
+    rate_hz: float = 100.0
+    lab: LabClient | None = None
+    """Given: lockstep with the emulator's virtual clock. None: realtime."""
+    reference: Callable[[float], np.ndarray] | None = None
+    """Optional reference signal recorded beside the state (the controller owns its use)."""
+    on_tick: Callable[[int, Trace], None] | None = None
+    stop_on_error: bool = True
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    async def run(self, steps: int) -> Trace:
+        self.controller.reset()
+        trace = Trace(self.rate_hz)
+        if self.lab is not None:
+            await self._run_virtual(steps, trace)
+        else:
+            await self._run_realtime(steps, trace)
+        return trace
+
+    def _record(
+        self,
+        trace: Trace,
+        k: int,
+        obs: Observation,
+        cmd: RobotInput,
+        rtt: float | None,
+        late: float,
+    ) -> None:
+        trace.t.append(obs.t_s)
+        trace.q.append(obs.q)
+        trace.qd.append(obs.qd)
+        trace.reference.append(self.reference(obs.t_s) if self.reference else np.zeros_like(obs.q))
+        trace.command.append(_command_vector(cmd))
+        trace.rtt_ms.append(np.nan if rtt is None else rtt * 1e3)
+        trace.lateness_ms.append(late * 1e3)
+        if self.on_tick is not None:
+            self.on_tick(k, trace)
+
+    @staticmethod
+    def _newest(receptions: list[Reception]) -> Reception | None:
+        return max(
+            receptions, key=lambda r: (r.output.timestamp_us, r.output.output_id), default=None
+        )
+
+    async def _run_virtual(self, steps: int, trace: Trace) -> None:
+        assert self.lab is not None
+        driver = self.driver
+        last: Reception | None = driver.latest
+        for k in range(steps):
+            driver.poll()
+            await self.lab.advance(0.0, expect_inputs=driver.stats.sent)
+            newest = self._newest(driver.drain()) or last
+            if newest is None:
+                raise RuntimeError("no output from the controller yet")
+            if newest is last:
+                trace.stale_ticks += 1
+            last = newest
+            obs = _observation(k * self.period_s, newest.output)
+            cmd = self.controller(obs)
+            driver.send(cmd)
+            self._record(trace, k, obs, cmd, newest.rtt_s, 0.0)
+            if obs.error_state != ErrorState.NONE:
+                trace.error_state = obs.error_state
+                if self.stop_on_error:
+                    return
+            await self.lab.advance(self.period_s, expect_inputs=driver.stats.sent)
+
+    async def _run_realtime(self, steps: int, trace: Trace) -> None:
+        loop = asyncio.get_running_loop()
+        driver = self.driver
+        timer = TimerFd()
+        woke = asyncio.Event()
+        loop.add_reader(timer.fd, woke.set)
+        t0 = time.monotonic() + 0.02
+        timer.arm(t0, self.period_s)
+        last: Reception | None = driver.latest
+        try:
+            k = 0
+            while k < steps:
+                await woke.wait()
+                woke.clear()
+                expirations = timer.expirations()
+                if expirations == 0:
+                    continue
+                if expirations > 1:
+                    trace.deadline_misses += expirations - 1
+                    k += expirations - 1
+                deadline = t0 + k * self.period_s
+                late = time.monotonic() - deadline
+                driver.drain()
+                driver.poll()
+                with contextlib.suppress(ConnectionLost):
+                    # The poll's own reply if the path is short; else the newest that came.
+                    await driver.wait_output(0.4 * self.period_s)
+                newest = self._newest(driver.drain()) or last
+                if newest is None:
+                    raise RuntimeError("no output from the controller yet")
+                if newest is last:
+                    trace.stale_ticks += 1
+                last = newest
+                obs = _observation(k * self.period_s, newest.output)
+                cmd = self.controller(obs)
+                driver.send(cmd)
+                self._record(trace, k, obs, cmd, newest.rtt_s, late)
+                if obs.error_state != ErrorState.NONE:
+                    trace.error_state = obs.error_state
+                    if self.stop_on_error:
+                        return
+                k += 1
+        finally:
+            loop.remove_reader(timer.fd)
+            timer.close()
