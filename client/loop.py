@@ -138,14 +138,31 @@ class HostLoop:
 
     @staticmethod
     def _newest(receptions: list[Reception]) -> Reception | None:
-        return max(
-            receptions, key=lambda r: (r.output.timestamp_us, r.output.output_id), default=None
-        )
+        """The last to arrive: the host's freshest view (the link keeps datagrams in order)."""
+        return receptions[-1] if receptions else None
+
+    async def _prime(self) -> Reception:
+        """Forget outputs of earlier runs and wait for a first one (a delayed path needs time)."""
+        driver = self.driver
+        driver.drain()
+        driver.poll()
+        for _ in range(1000):
+            if self.lab is not None:
+                await self.lab.advance(0.0, expect_inputs=driver.stats.sent)
+            else:
+                with contextlib.suppress(ConnectionLost):
+                    await driver.wait_output(self.period_s)
+            newest = self._newest(driver.drain())
+            if newest is not None:
+                return newest
+            if self.lab is not None:
+                await self.lab.advance(self.period_s, expect_inputs=driver.stats.sent)
+        raise ConnectionLost(f"no output from {driver.host} within 1000 host periods")
 
     async def _run_virtual(self, steps: int, trace: Trace) -> None:
         assert self.lab is not None
         driver = self.driver
-        last: Reception | None = driver.latest
+        last: Reception | None = await self._prime()
         for k in range(steps):
             driver.poll()
             await self.lab.advance(0.0, expect_inputs=driver.stats.sent)
@@ -171,9 +188,9 @@ class HostLoop:
         timer = TimerFd()
         woke = asyncio.Event()
         loop.add_reader(timer.fd, woke.set)
+        last: Reception | None = await self._prime()
         t0 = time.monotonic() + 0.02
         timer.arm(t0, self.period_s)
-        last: Reception | None = driver.latest
         try:
             k = 0
             while k < steps:

@@ -11,7 +11,7 @@ controllability  ctrb, is_controllable
 lqr              dlqr, finite_horizon_lqr, tvlqr
 bryson           bryson
 delay            delay_augment, augment_cost, delayed_closed_loop,
-                 critical_delay_ticks, critical_delay_s
+                 critical_delay_ticks, critical_delay_s, delay_independent_stable
 analysis         spectral_radius, delay_phase_deg, alias_frequency,
                  discrete_pole_to_continuous, natural_frequency_damping
 simulate         simulate_delayed, settling_time, peak_command
@@ -31,6 +31,7 @@ from .delay import (
     critical_delay_s,
     critical_delay_ticks,
     delay_augment,
+    delay_independent_stable,
     delayed_closed_loop,
 )
 from .discretize import c2d_zoh, double_integrator
@@ -46,6 +47,7 @@ __all__ = [
     "critical_delay_ticks",
     "ctrb",
     "delay_augment",
+    "delay_independent_stable",
     "delay_phase_deg",
     "delayed_closed_loop",
     "discrete_pole_to_continuous",

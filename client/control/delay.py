@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.linalg
 from numpy.typing import ArrayLike
 
 from ._validation import (
@@ -167,7 +168,9 @@ def critical_delay_ticks(
     (``d = 0``: applied at once). So ``d - 1`` is the largest delay that is still stable
     (if ``d >= 1``); ``0`` means ``K`` does not stabilise even the undelayed loop. The
     spectral radius need not be monotonic in ``d``, so every delay is checked in order
-    (an eigenvalue problem of size ``n + d m`` each).
+    (an eigenvalue problem of size ``n + d m`` each, so the cost grows like ``d^4``).
+    Loops that :func:`delay_independent_stable` certifies stable for every delay return
+    ``None`` without scanning.
 
     Parameters
     ----------
@@ -192,10 +195,54 @@ def critical_delay_ticks(
     a, b, n, m = state_input(A, B)
     k = gain(K, m, (n,))
     limit = non_negative_int(max_ticks, "max_ticks")
+    if delay_independent_stable(a, b, k):
+        return None
     for d in range(limit + 1):
         if spectral_radius(delayed_closed_loop(a, b, k, d)) >= 1.0:
             return d
     return None
+
+
+def delay_independent_stable(A: ArrayLike, B: ArrayLike, K: ArrayLike) -> bool:
+    """Small-gain certificate that ``u_k = -K x_k`` is stable for *every* input delay.
+
+    If ``A`` is Schur stable (``rho(A) < 1``) and the loop gain
+    ``L(z) = K (zI - A)^{-1} B`` satisfies ``||L||_inf < 1``, the small-gain theorem
+    (the delay ``z^{-d}`` has gain 1) makes every delayed loop stable. ``||L||_inf < 1``
+    is decided exactly, without a frequency grid: a singular value of ``L(e^{jw})``
+    equals 1 iff ``z = e^{jw}`` is a generalised eigenvalue of the symplectic pencil
+
+        [[A, B B'], [0, I]] v = z [[I, 0], [K' K, A']] v,
+
+    so the norm is below 1 iff the pencil has no eigenvalue on the unit circle and
+    ``sigma_max(L(1)) < 1``. ``False`` means "not certified", not "unstable" (e.g. any
+    marginally stable plant such as the double integrator).
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+    B : (n, m) array_like
+    K : (m, n) array_like
+
+    Raises
+    ------
+    ValueError
+        On mismatched dimensions.
+    """
+    a, b, n, m = state_input(A, B)
+    k = gain(K, m, (n,))
+    if spectral_radius(a) >= 1.0 - 1e-9:
+        return False
+    dc_gain = k @ np.linalg.solve(np.eye(n) - a, b)
+    if np.linalg.norm(dc_gain, 2) >= 1.0:
+        return False
+    left = np.block([[a, b @ b.T], [np.zeros((n, n)), np.eye(n)]])
+    right = np.block([[np.eye(n), np.zeros((n, n))], [k.T @ k, a.T]])
+    z = scipy.linalg.eigvals(left, right)
+    if np.any(np.isnan(z)):
+        return False
+    finite = z[np.isfinite(z)]
+    return not bool(np.any(np.abs(np.abs(finite) - 1.0) < 1e-6))
 
 
 def critical_delay_s(
