@@ -7,6 +7,7 @@ floats are float32-representable so a value survives the wire unchanged. Where N
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 from ipaddress import IPv4Address
@@ -464,7 +465,7 @@ def test_signalling_nan_in_unused_union_reencodes_byte_for_byte() -> None:
 
 def _chunks(stream: bytes, cuts: list[int]) -> list[bytes]:
     points = sorted({0, len(stream), *(c % (len(stream) + 1) for c in cuts)})
-    return [stream[a:b] for a, b in zip(points, points[1:], strict=False)]
+    return [stream[a:b] for a, b in itertools.pairwise(points)]
 
 
 payloads = st.lists(
@@ -487,7 +488,9 @@ def test_frame_decoder_reassembles_any_chunking(messages: list[bytes], cuts: lis
 
 @settings(max_examples=100)
 @given(payloads.filter(bool), st.data())
-def test_frame_decoder_holds_an_incomplete_frame(messages: list[bytes], data: st.DataObject) -> None:
+def test_frame_decoder_holds_an_incomplete_frame(
+    messages: list[bytes], data: st.DataObject
+) -> None:
     stream = b"".join(frame(m) for m in messages)
     last = len(frame(messages[-1]))
     cut = data.draw(st.integers(len(stream) - last, len(stream) - 1))

@@ -1,0 +1,58 @@
+"""The lesson's sweep table, reproduced over UDP in virtual time and asserted from its JSON."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from client.__main__ import main as client_main
+from client.control import dlqr
+
+LESSON = {  # R: (K, settle_s, peak_u, critical_delay_ms), as printed in the lesson
+    0.25: ((38.2, 8.9), 1.05, 1.9, 120),
+    0.015625: ((145.1, 18.5), 0.52, 7.3, 60),
+    0.0009765625: ((503.9, 40.5), 0.24, 25.2, 30),
+}
+
+
+@pytest.mark.slow
+async def test_sweep_reproduces_the_lesson_table(emulator, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "sweep.json"
+    rrd = tmp_path / "sweep.rrd"
+    async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
+        host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
+        # The CLI owns its event loop; run it in a thread so this loop keeps serving the daemon.
+        import asyncio
+
+        await asyncio.to_thread(
+            client_main,
+            ["sweep", "--host", host, "--lab-host", lab_host, "--lab-port", str(lab_port),
+             "--json", str(out), "--rerun", f"save:{rrd}"],
+        )
+    result = json.loads(out.read_text())
+    rows = {row["R"]: row for row in result["rows"]}
+    for r, (K, settle, peak, critical) in LESSON.items():
+        row = rows[r]
+        assert tuple(round(k, 1) for k in row["K"]) == K
+        assert round(row["settle_s"], 2) == settle
+        assert round(row["peak_u"], 1) == peak
+        assert row["critical_delay_ms"] == critical
+        assert row["critical_delay_ms_analytic"] == critical
+    bryson = rows[0.015625]
+    assert round(bryson["wn_rad_s"], 1) == 12.6
+    assert round(bryson["zeta"], 2) == 0.77
+    assert rrd.stat().st_size > 0
+
+
+def test_gains_agree_with_python_control() -> None:
+    control = pytest.importorskip("control")
+    A = np.array([[1.0, 0.01], [0.0, 1.0]])
+    B = np.array([[5e-5], [0.01]])
+    Q = np.diag([400.0, 1.0])
+    for r in LESSON:
+        K, P, E = dlqr(A, B, Q, np.array([[r]]))
+        K2, P2, E2 = control.dlqr(A, B, Q, np.array([[r]]))
+        np.testing.assert_allclose(K, K2, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(P, P2, rtol=1e-9)
