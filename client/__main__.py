@@ -16,7 +16,7 @@ from .experiments.sweep import LESSON_R, SweepSettings, format_table, run_sweep
 from .traces import TraceSink
 
 
-def _progress(enabled: bool):  # type: ignore[no-untyped-def]
+def _progress(enabled: bool):
     def show(message: str) -> None:
         if enabled:
             print(f"\r\033[K… {message}", end="", file=sys.stderr, flush=True)

@@ -55,8 +55,19 @@ def main() -> int:
         from client.__main__ import main as client_main
 
         code = client_main(
-            ["sweep", "--host", ARM_IP, "--lab-port", str(LAB_PORT), "--clock", clock,
-             "--json", str(runs / "demo.json"), "--rerun", f"save:{runs / 'demo.rrd'}"]
+            [
+                "sweep",
+                "--host",
+                ARM_IP,
+                "--lab-port",
+                str(LAB_PORT),
+                "--clock",
+                clock,
+                "--json",
+                str(runs / "demo.json"),
+                "--rerun",
+                f"save:{runs / 'demo.rrd'}",
+            ]
         )
     finally:
         rc = stop(proc)

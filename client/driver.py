@@ -106,10 +106,11 @@ class ArmDriver:
 
     async def connect(self, clear_error: bool = False) -> HandshakeReply:
         loop = asyncio.get_running_loop()
-        self._reader, self._writer = await asyncio.wait_for(
+        reader, writer = await asyncio.wait_for(
             asyncio.open_connection(self.host, TCP_PORT), self.timeout_s
         )
-        sock = self._writer.get_extra_info("socket")
+        self._reader, self._writer = reader, writer
+        sock = writer.get_extra_info("socket")
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         local_ip = sock.getsockname()[0]
         # A plain non-blocking socket rather than a DatagramTransport: `drain()` must be able

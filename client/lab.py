@@ -55,11 +55,8 @@ class LabClient:
         try:
             while chunk := await self._reader.read(65536):
                 for message in self._stream.feed(chunk):
-                    future = (
-                        self._pending.pop(message.get("id"), None)
-                        if isinstance(message, dict)
-                        else None
-                    )
+                    key = message.get("id") if isinstance(message, dict) else None
+                    future = self._pending.pop(key, None) if isinstance(key, int) else None
                     if future is not None:
                         future.set_result(message)
                     else:

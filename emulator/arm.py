@@ -149,7 +149,7 @@ class Arm:
         self.counters.udp_sent += len(out)
         return out
 
-    def _answer(self, data: bytes, now: float):  # type: ignore[no-untyped-def]
+    def _answer(self, data: bytes, now: float):
         fw = self.firmware
         try:
             request = decode_udp_request(data)
@@ -228,7 +228,7 @@ class Arm:
         }
 
 
-def make_links(seed: int, arm_index: int, uplink: ImpairmentSpec, downlink: ImpairmentSpec):  # type: ignore[no-untyped-def]
+def make_links(seed: int, arm_index: int, uplink: ImpairmentSpec, downlink: ImpairmentSpec):
     """Independent, reproducible random streams per arm and direction."""
     seq = np.random.SeedSequence([seed, arm_index])
     up_seed, down_seed = seq.spawn(2)

@@ -55,7 +55,7 @@ def firmware_for(text: str) -> FirmwareVersion:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="inerve-emulator",
-        description="Emulate WidowX AI iNerve arm controllers on the network (TCP 50001, UDP 50000).",
+        description="Emulate WidowX AI iNerve arm controllers (TCP 50001, UDP 50000).",
     )
     p.add_argument("--config", type=Path, help="TOML file; flags given on the command line win")
     p.add_argument("--arm-ip", action="append", help="serve an arm on this address (repeatable)")

@@ -116,9 +116,10 @@ class Configuration:
             A.JOINTS: "joints",
         }.get(address)
         if field_name is not None:
-            self.description = replace(
-                self.desc, **{field_name: tuple(value) if isinstance(value, list) else value}
-            )
+            changes: dict[str, Any] = {
+                field_name: tuple(value) if isinstance(value, list) else value
+            }
+            self.description = replace(self.desc, **changes)
         else:
             setattr(self, address.name.lower(), value)
 

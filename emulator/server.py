@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -34,10 +35,10 @@ from protocol.lab import (
     parse_request,
 )
 from protocol.model import ArmDynamics, PlantExtras
+from protocol.timerfd import TickTiming, TimerFd, monotonic
 from protocol.wire import FrameDecoder, FrameTooLarge, JointCharacteristic, frame
 
 from .arm import Address, Arm, Datagram, make_links
-from protocol.timerfd import TickTiming, TimerFd, monotonic
 from .config import ArmConfig, DaemonConfig
 from .firmware import Firmware, FirmwareSettings, UnitInertia
 from .impairment import Scheduled
@@ -177,11 +178,12 @@ class Daemon:
         loop = asyncio.get_running_loop()
         for arm in self.arms:
             _, udp = await loop.create_datagram_endpoint(
-                lambda arm=arm: _UdpProtocol(self, arm), local_addr=(arm.ip, self.config.udp_port)
+                functools.partial(_UdpProtocol, self, arm),
+                local_addr=(arm.ip, self.config.udp_port),
             )
-            self._udp[arm.ip] = udp  # type: ignore[assignment]
+            self._udp[arm.ip] = udp
             server = await asyncio.start_server(
-                lambda r, w, arm=arm: self._serve_tcp(arm, r, w), arm.ip, self.config.tcp_port
+                functools.partial(self._serve_tcp, arm), arm.ip, self.config.tcp_port
             )
             self._servers.append(server)
         lab = await asyncio.start_server(

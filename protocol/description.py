@@ -89,7 +89,8 @@ def _motor(d: dict[str, Any]) -> JointMotorParameters:
 
 @cache
 def _data() -> dict[str, Any]:
-    return json.loads(files("protocol").joinpath("data/wxai_v0.json").read_text())  # type: ignore[no-any-return]
+    data: dict[str, Any] = json.loads(files("protocol").joinpath("data/wxai_v0.json").read_text())
+    return data
 
 
 def end_effector_names() -> tuple[str, ...]:

@@ -242,7 +242,10 @@ def parse_request(obj: Any) -> LabRequest:
         if op == "fault":
             params = obj.get("params", {})
             if not isinstance(params, dict) or not all(
-                isinstance(k, str) and isinstance(v, int | float) and not isinstance(v, bool)
+                isinstance(k, str)
+                and isinstance(v, int | float)
+                and not isinstance(v, bool)
+                and math.isfinite(v)
                 for k, v in params.items()
             ):
                 raise InvalidField(f"params: expected a map of names to numbers, got {params!r}")
@@ -330,6 +333,7 @@ class LabStream:
     """
 
     def __init__(self, max_message: int = MAX_LAB_MESSAGE) -> None:
+        self.max_message = max_message
         self._unpacker = msgpack.Unpacker(
             raw=False, max_buffer_size=max_message, strict_map_key=False
         )
@@ -338,7 +342,7 @@ class LabStream:
         try:
             self._unpacker.feed(data)
         except msgpack.BufferFull:
-            raise LabError(f"message larger than {MAX_LAB_MESSAGE} bytes") from None
+            raise LabError(f"message larger than {self.max_message} bytes") from None
         while True:
             try:
                 yield next(self._unpacker)
@@ -346,5 +350,11 @@ class LabStream:
                 return
             except msgpack.OutOfData:  # pragma: no cover - next() reports it as StopIteration
                 return
-            except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError) as exc:
+            except (
+                msgpack.ExtraData,
+                msgpack.FormatError,
+                msgpack.StackError,
+                ValueError,
+                TypeError,  # a map keyed by an array or a map: unhashable
+            ) as exc:
                 raise LabError(f"malformed msgpack: {exc}") from None

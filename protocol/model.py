@@ -138,6 +138,8 @@ def build_spec(
         payload = palm.add_body(name="payload", pos=tool)
         payload.explicitinertial = True
         payload.mass = extras.payload_kg
+        payload.ipos = [0.0, 0.0, 0.0]  # a point mass at the tool frame (unset ipos means pos)
+        payload.iquat = [1.0, 0.0, 0.0, 0.0]
         payload.fullinertia = [1e-6, 1e-6, 1e-6, 0.0, 0.0, 0.0]
     _add_fingers(palm, joints, ee)
 

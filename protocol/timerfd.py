@@ -36,7 +36,7 @@ _libc = ctypes.CDLL(None, use_errno=True)
 
 def _timespec(seconds: float) -> _Timespec:
     whole = int(seconds)
-    return _Timespec(whole, int(round((seconds - whole) * 1e9)))
+    return _Timespec(whole, round((seconds - whole) * 1e9))
 
 
 class TimerFd:

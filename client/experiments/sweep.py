@@ -129,6 +129,7 @@ def format_table(result: dict[str, Any]) -> str:
         )
         lines.append(
             f"{row['R']:>10.7g}  ({k[0]:6.1f}, {k[1]:5.1f})  {row['settle_s']:6.2f}s  "
-            f"{row['peak_u']:7.1f}  {row['wn_rad_s']:6.1f}  {row['zeta']:5.2f}  {crit:>11}  {ana:>8}"
+            f"{row['peak_u']:7.1f}  {row['wn_rad_s']:6.1f}  {row['zeta']:5.2f}  "
+            f"{crit:>11}  {ana:>8}"
         )
     return "\n".join(lines)

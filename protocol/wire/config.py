@@ -169,7 +169,7 @@ def _byte(field: str, data: bytes) -> int:
 
 def _enum(
     field: str, kind: type[IPMethod] | type[ErrorState] | type[Mode], value: int, data: bytes
-):  # type: ignore[no-untyped-def]
+) -> Any:
     try:
         return kind(value)
     except ValueError:
@@ -206,7 +206,7 @@ def decode_configuration(
             raise WrongLength(name, 3 * _LINK.size + _END_EFFECTOR_TAIL.size, data)
         links = [_unpack_link(v) for v in _LINK.iter_unpack(data[: 3 * _LINK.size])]
         tail = _END_EFFECTOR_TAIL.unpack(data[3 * _LINK.size :])
-        return EndEffector(*links, *tail)
+        return EndEffector(links[0], links[1], links[2], *tail)
     if address == A.JOINT_LIMITS:
         return _records(name, data, _LIMIT, num_joints, lambda v: JointLimit(*v))
     if address == A.MOTOR_PARAMETERS:

@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ..errors import UnknownValue, WrongLength
 from .config import NUM_JOINTS
 from .enums import ErrorState, Mode, UdpCommand
 
 _JOINT_INPUT = struct.Struct("<B3s3f")
+_JOINT_HEAD = struct.Struct("<B3s")
+_UNION = struct.Struct("<3f")
 _HEADER = struct.Struct("<BI4xQ")  # error state, output id, padding, timestamp µs
 _JOINT_OUTPUT = struct.Struct("<6f")
 
@@ -51,6 +53,9 @@ class JointInput:
     mode: Mode
     values: tuple[float, float, float] = (0.0, 0.0, 0.0)
     padding: bytes = ZERO_PAD
+    raw_values: bytes = field(default=b"", compare=False, repr=False)
+    """The union's 12 bytes as received: a float32 signalling NaN does not survive a round
+    trip through a Python float, so the encoder reuses these while they still match `values`."""
 
     @classmethod
     def idle(cls) -> JointInput:
@@ -161,7 +166,8 @@ def decode_udp_request(datagram: bytes, num_joints: int = NUM_JOINTS) -> UdpRequ
     for j, (mode, pad, a, b, c) in enumerate(_JOINT_INPUT.iter_unpack(datagram[1:])):
         if mode > max(Mode):
             raise UnknownMode(j, mode, datagram)
-        joints.append(JointInput(Mode(mode), (a, b, c), pad))
+        raw = datagram[1 + j * _JOINT_INPUT.size + 4 : 1 + (j + 1) * _JOINT_INPUT.size]
+        joints.append(JointInput(Mode(mode), (a, b, c), pad, raw))
     return RobotInput(tuple(joints))
 
 
@@ -169,8 +175,20 @@ def encode_udp_request(request: UdpRequest) -> bytes:
     if isinstance(request, OutputRequest):
         return bytes([UdpCommand.GET_ROBOT_OUTPUT])
     return bytes([UdpCommand.SET_ROBOT_INPUT]) + b"".join(
-        _JOINT_INPUT.pack(j.mode, j.padding, *j.values) for j in request.joints
+        _encode_joint(j) for j in request.joints
     )
+
+
+def _same(a: float, b: float) -> bool:
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def _encode_joint(joint: JointInput) -> bytes:
+    if len(joint.raw_values) == 12 and all(
+        _same(x, y) for x, y in zip(_UNION.unpack(joint.raw_values), joint.values, strict=True)
+    ):
+        return _JOINT_HEAD.pack(joint.mode, joint.padding) + joint.raw_values
+    return _JOINT_INPUT.pack(joint.mode, joint.padding, *joint.values)
 
 
 def encode_robot_output(output: RobotOutput) -> bytes:

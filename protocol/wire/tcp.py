@@ -117,7 +117,9 @@ TcpRequest = (
     | RebootRequest
 )
 
-_BARE = {
+_BARE: dict[
+    TcpCommand, type[SetHomeRequest | GetLogRequest | UpdateDefaultEepromRequest | RebootRequest]
+] = {
     TcpCommand.SET_HOME: SetHomeRequest,
     TcpCommand.GET_LOG: GetLogRequest,
     TcpCommand.UPDATE_DEFAULT_EEPROM: UpdateDefaultEepromRequest,

@@ -28,7 +28,9 @@ async def run_step(daemon, K: np.ndarray, steps: int = 300) -> dict[str, np.ndar
         await driver.connect()
         try:
             await driver.set_modes((Mode.EFFORT,) * 7)
-            trace = await HostLoop(driver, JointStateFeedback(K, reference=STEP), lab=lab).run(steps)
+            trace = await HostLoop(driver, JointStateFeedback(K, reference=STEP), lab=lab).run(
+                steps
+            )
         finally:
             await driver.close()
     return trace.arrays()
@@ -46,7 +48,9 @@ async def test_bryson_gain_settles_like_the_lesson(emulator) -> None:  # type: i
 async def test_lockstep_is_deterministic(emulator) -> None:  # type: ignore[no-untyped-def]
     runs = []
     for _ in range(2):
-        async with emulator("--plant", "double-integrator", "--clock", "virtual", "--seed", "7") as d:
+        async with emulator(
+            "--plant", "double-integrator", "--clock", "virtual", "--seed", "7"
+        ) as d:
             runs.append(await run_step(d, np.array([145.1, 18.5]), steps=60))
     assert np.array_equal(runs[0]["q"], runs[1]["q"])
     assert np.array_equal(runs[0]["command"], runs[1]["command"])

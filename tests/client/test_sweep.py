@@ -28,8 +28,19 @@ async def test_sweep_reproduces_the_lesson_table(emulator, tmp_path) -> None:  #
 
         await asyncio.to_thread(
             client_main,
-            ["sweep", "--host", host, "--lab-host", lab_host, "--lab-port", str(lab_port),
-             "--json", str(out), "--rerun", f"save:{rrd}"],
+            [
+                "sweep",
+                "--host",
+                host,
+                "--lab-host",
+                lab_host,
+                "--lab-port",
+                str(lab_port),
+                "--json",
+                str(out),
+                "--rerun",
+                f"save:{rrd}",
+            ],
         )
     result = json.loads(out.read_text())
     rows = {row["R"]: row for row in result["rows"]}
@@ -52,7 +63,7 @@ def test_gains_agree_with_python_control() -> None:
     B = np.array([[5e-5], [0.01]])
     Q = np.diag([400.0, 1.0])
     for r in LESSON:
-        K, P, E = dlqr(A, B, Q, np.array([[r]]))
-        K2, P2, E2 = control.dlqr(A, B, Q, np.array([[r]]))
+        K, P, _ = dlqr(A, B, Q, np.array([[r]]))
+        K2, P2, _ = control.dlqr(A, B, Q, np.array([[r]]))
         np.testing.assert_allclose(K, K2, rtol=0, atol=1e-9)
         np.testing.assert_allclose(P, P2, rtol=1e-9)

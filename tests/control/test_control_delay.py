@@ -16,6 +16,7 @@ from client.control import (
     critical_delay_s,
     critical_delay_ticks,
     delay_augment,
+    delay_independent_stable,
     delayed_closed_loop,
     dlqr,
     double_integrator,
@@ -146,6 +147,55 @@ def test_critical_delay_unstable_gain_and_never_unstable() -> None:
     A_stable = np.array([[0.5]])
     assert critical_delay_ticks(A_stable, [[1.0]], [[0.1]], max_ticks=50) is None
     assert critical_delay_s(A_stable, [[1.0]], [[0.1]], DT, max_ticks=50) == math.inf
+
+
+def test_delay_independent_certificate_scalar_examples() -> None:
+    # L(z) = k / (z - 0.5) peaks at z = 1 with |L| = 2k.
+    assert delay_independent_stable([[0.5]], [[1.0]], [[0.4]])
+    assert not delay_independent_stable([[0.5]], [[1.0]], [[0.55]])
+    assert critical_delay_ticks([[0.5]], [[1.0]], [[0.55]]) == 8
+    assert critical_delay_ticks([[0.5]], [[1.0]], [[0.9]]) == 2
+    # Marginal plants are never certified.
+    A, B = double_integrator(DT)
+    assert not delay_independent_stable(A, B, [[1e-6, 1e-6]])
+
+
+def test_certified_loop_returns_none_without_scanning() -> None:
+    # With the default max_ticks=1000 a full scan would take many minutes.
+    assert critical_delay_ticks([[0.5]], [[1.0]], [[0.1]]) is None
+    assert critical_delay_s([[0.5]], [[1.0]], [[0.1]], DT) == math.inf
+
+
+@st.composite
+def stable_loops(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = draw(st.integers(min_value=1, max_value=3))
+    m = draw(st.integers(min_value=1, max_value=2))
+    A = draw(arrays(np.float64, (n, n), elements=st.floats(-1, 1)))
+    rho = spectral_radius(A)
+    if rho > 0:
+        A = A * draw(st.floats(min_value=0.05, max_value=0.98)) / rho
+    B = draw(arrays(np.float64, (n, m), elements=st.floats(-1, 1)))
+    K = draw(arrays(np.float64, (m, n), elements=st.floats(-1.5, 1.5)))
+    return A, B, K
+
+
+@settings(max_examples=150, deadline=None)
+@given(stable_loops())
+def test_certificate_agrees_with_frequency_sweep(loop: tuple[np.ndarray, ...]) -> None:
+    A, B, K = loop
+    n = A.shape[0]
+    theta = np.linspace(0.0, np.pi, 2001)
+    resolvent = np.exp(1j * theta)[:, None, None] * np.eye(n) - A
+    L = K @ np.linalg.solve(resolvent, np.broadcast_to(B, (theta.size, *B.shape)))
+    hinf = float(np.max(np.linalg.svd(L, compute_uv=False)))
+    certified = delay_independent_stable(A, B, K)
+    if certified:
+        assert hinf < 1.0 + 1e-9
+        # Small gain: every delay is stable.
+        for d in (0, 1, 2, 5, 13, 40):
+            assert spectral_radius(delayed_closed_loop(A, B, K, d)) < 1.0
+    elif hinf < 1.0 - 1e-3:
+        pytest.fail(f"||L||_inf = {hinf} < 1 but not certified")
 
 
 def _lesson_design(d: int) -> tuple[np.ndarray, ...]:

@@ -144,7 +144,9 @@ def test_gilbert_elliott_loss_is_bursty_at_the_stationary_rate(
     p: float, r: float, h: float, k: float
 ) -> None:
     n = 200_000
-    lnk = link(loss_model="gilbert_elliott", ge_p_pct=p, ge_r_pct=r, ge_loss_bad_pct=h, ge_loss_good_pct=k)
+    lnk = link(
+        loss_model="gilbert_elliott", ge_p_pct=p, ge_r_pct=r, ge_loss_bad_pct=h, ge_loss_good_pct=k
+    )
     lost = np.array([not lnk.submit(i, i * PERIOD) for i in range(n)])
     stationary = (p * h + r * k) / (p + r) / 100.0
     assert abs(lost.mean() - stationary) < 0.1 * stationary

@@ -1,0 +1,431 @@
+"""Tick timing: how late the emulator's 500 Hz firmware loop wakes, beside a naive baseline.
+
+The daemon paces its loop with a timerfd; the baseline is the loop anyone would write first,
+`asyncio.sleep` to each 2 ms deadline, running the same per-tick work (one arm's `process` and
+`tick`) in its own process for the same time, so the ratio shows what the timerfd buys. Both
+record through `TickTiming`, so lateness (wake − deadline) and missed ticks mean the same.
+The per-tick CPU cost of `arm.tick` says how much of the 2 ms budget the physics takes.
+
+The daemon has no lab op to reset its timing window, so each phase gets a fresh daemon; its
+window then also covers the daemon's first ~0.1 s and, under load, the client's connect.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import socket
+import sys
+import time
+from collections import deque
+from collections.abc import AsyncIterator
+from typing import Any
+
+import numpy as np
+
+from . import Options, Row, register
+
+RATE_HZ = 500.0
+PERIOD_S = 1.0 / RATE_HZ
+DAEMON_IP = "127.0.0.61"
+BASELINE_IP = "127.0.0.62"
+START_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 10.0
+CPU_TICKS = 5000
+CPU_WARMUP = 500
+TARGET_IDLE_P99_MS = 0.2
+TARGET_LOADED_P99_MS = 0.5
+PLANTS = ("wxai", "double-integrator")
+
+
+# --- the daemon under test ---------------------------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.asynccontextmanager
+async def daemon(plant: str = "wxai") -> AsyncIterator[int]:
+    """A fresh `python -m emulator` on DAEMON_IP; yields its lab port, stops it with SIGINT.
+
+    Its stderr is read for the whole run (a full pipe would stall the daemon's loop).
+    """
+    port = free_port()
+    proc = await asyncio.create_subprocess_exec(
+        *(sys.executable, "-m", "emulator", "--arm-ip", DAEMON_IP, "--lab-port", str(port)),
+        *("--plant", plant, "--payload-kg", "0"),
+        stdin=asyncio.subprocess.DEVNULL,
+        stdout=asyncio.subprocess.DEVNULL,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    tail: deque[str] = deque(maxlen=40)
+    started = asyncio.get_running_loop().create_future()
+
+    async def read_stderr() -> None:
+        assert proc.stderr is not None
+        async for raw in proc.stderr:
+            line = raw.decode(errors="replace").rstrip()
+            tail.append(line)
+            with contextlib.suppress(ValueError):
+                if json.loads(line).get("event") == "start" and not started.done():
+                    started.set_result(None)
+        if not started.done():
+            started.set_exception(RuntimeError("daemon exited:\n" + "\n".join(tail)))
+
+    reader = asyncio.create_task(read_stderr())
+    try:
+        await asyncio.wait_for(started, START_TIMEOUT_S)
+        yield port
+    finally:
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                await asyncio.wait_for(proc.wait(), STOP_TIMEOUT_S)
+            except TimeoutError:
+                proc.kill()  # our own child, by its pid
+                await proc.wait()
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(reader, 2.0)
+
+
+# --- the three client loads ----------------------------------------------------------------
+
+
+async def idle_load(seconds: float) -> dict[str, Any]:
+    await asyncio.sleep(seconds)
+    return {}
+
+
+async def host_loop_load(seconds: float) -> dict[str, Any]:
+    """The lesson's client shape: `HostLoop` at 100 Hz holding the arm where it is."""
+    from client.driver import ArmDriver
+    from client.loop import HostLoop, Observation
+    from protocol.wire import JointInput, Mode, RobotInput
+
+    class Hold:
+        """Position mode, commanding the first position seen: the cheapest honest controller."""
+
+        def __init__(self) -> None:
+            self.q: np.ndarray | None = None
+
+        def reset(self) -> None:
+            self.q = None
+
+        def __call__(self, obs: Observation) -> RobotInput:
+            if self.q is None:
+                self.q = obs.q.copy()
+            return RobotInput(tuple(JointInput.position_command(float(x)) for x in self.q))
+
+    driver = ArmDriver(DAEMON_IP)
+    await driver.connect()
+    try:
+        await driver.set_modes((Mode.POSITION,) * 7)
+        steps = round(seconds * 100.0)
+        loop = HostLoop(driver, Hold(), rate_hz=100.0)
+        t0 = time.monotonic()
+        trace = await asyncio.wait_for(loop.run(steps), seconds + 10.0)
+        elapsed = time.monotonic() - t0
+        rtt = np.array(driver.stats.rtt_s) * 1e3
+        return {
+            "client_ticks": len(trace),
+            "client_deadline_misses": trace.deadline_misses,
+            "client_stale_ticks": trace.stale_ticks,
+            "client_rate_hz": len(trace) / elapsed,
+            **_rtt(rtt),
+        }
+    finally:
+        await driver.close()
+
+
+async def full_rate_load(seconds: float) -> dict[str, Any]:
+    """Send a command, wait for its reply, repeat: as fast as the driver and daemon allow."""
+    from client.driver import ArmDriver, ConnectionLost
+    from protocol.wire import JointInput, Mode, RobotInput
+
+    driver = ArmDriver(DAEMON_IP)
+    await driver.connect()
+    try:
+        await driver.set_modes((Mode.POSITION,) * 7)
+        driver.poll()
+        first = await driver.wait_output(2.0)
+        hold = RobotInput(
+            tuple(JointInput.position_command(j.position) for j in first.output.joints)
+        )
+        driver.drain()
+        driver.stats.rtt_s.clear()
+        round_trips = timeouts = 0
+        cap = int(seconds * 100_000)  # a bound on the count as well as the time
+        t0 = time.monotonic()
+        end = t0 + seconds
+        while round_trips < cap and time.monotonic() < end:
+            driver.send(hold)
+            try:
+                await driver.wait_output(1.0)
+                round_trips += 1
+            except ConnectionLost:
+                timeouts += 1
+            if round_trips % 1024 == 0:
+                driver.drain()
+        elapsed = time.monotonic() - t0
+        rtt = np.array(driver.stats.rtt_s) * 1e3
+        return {
+            "client_round_trips": round_trips,
+            "client_timeouts": timeouts,
+            "client_rate_hz": round_trips / elapsed,
+            **_rtt(rtt),
+        }
+    finally:
+        await driver.close()
+
+
+def _rtt(rtt_ms: np.ndarray) -> dict[str, float]:
+    if rtt_ms.size == 0:
+        return {}
+    return {
+        "client_rtt_ms_p50": float(np.percentile(rtt_ms, 50)),
+        "client_rtt_ms_p99": float(np.percentile(rtt_ms, 99)),
+    }
+
+
+LOADS = {"idle": idle_load, "100 Hz client": host_loop_load, "full-rate client": full_rate_load}
+
+
+async def timerfd_phase(name: str, seconds: float) -> Row:
+    """One fresh daemon, one load for `seconds`, then its own account of its tick timing."""
+    from client.lab import LabClient
+
+    async with daemon("wxai") as port:
+        lab = await LabClient("127.0.0.1", port).connect()
+        try:
+            before = (await lab.status())["timing"]
+            client = await LOADS[name](seconds)
+            status = await lab.status()
+        finally:
+            await lab.close()
+    timing = status["timing"]
+    arm = status["arms"][0]
+    return {
+        "name": f"timerfd, {name}",
+        "kind": "lateness",
+        "pacing": "timerfd",
+        "load": name,
+        **_lateness(timing),
+        "missed_in_phase": timing["missed"] - before["missed"],
+        "target_p99_ms": TARGET_IDLE_P99_MS if name == "idle" else TARGET_LOADED_P99_MS,
+        "arm_error_state": arm["error_state"],
+        **client,
+    }
+
+
+def _lateness(timing: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "p50_ms": timing.get("lateness_ms_p50"),
+        "p99_ms": timing.get("lateness_ms_p99"),
+        "max_ms": timing.get("lateness_ms_max"),
+        "missed": timing["missed"],
+        "ticks": timing["ticks"],
+        "samples": timing.get("samples", 0),
+    }
+
+
+# --- the asyncio.sleep baseline ----------------------------------------------------------
+
+
+def _build_arm(plant: str, ip: str = BASELINE_IP) -> Any:
+    from emulator import config
+    from emulator.server import build_arm
+
+    cfg = config.load(["--arm-ip", ip, "--payload-kg", "0", "--plant", plant])
+    return build_arm(cfg.arms[0], cfg, 0)
+
+
+async def sleep_paced(seconds: float, plant: str) -> dict[str, Any]:
+    """The daemon's tick loop with `asyncio.sleep` in place of the timerfd, same bookkeeping.
+
+    Like `Daemon._on_tick_timer`: on a wake-up every due deadline is run (catch-up), lateness
+    is taken against the last of them and the others count as missed.
+    """
+    from protocol.timerfd import TickTiming, monotonic
+
+    arm = _build_arm(plant)
+    timing = TickTiming()
+    t0 = monotonic() + 0.01
+    end = t0 + seconds
+    index = 0
+    while (deadline := t0 + index * PERIOD_S) < end:
+        await asyncio.sleep(max(0.0, deadline - monotonic()))
+        wake = monotonic()
+        due = max(1, int((wake - t0) / PERIOD_S) + 1 - index)
+        for _ in range(due):
+            nominal = t0 + index * PERIOD_S
+            arm.process(nominal)
+            arm.tick(nominal)
+            index += 1
+        timing.record(wake - nominal, due - 1)
+    return timing.summary()
+
+
+async def sleep_phase(seconds: float) -> Row:
+    """The baseline in its own process, as the daemon is: no client, same plant, same time."""
+    proc = await asyncio.create_subprocess_exec(
+        *(sys.executable, "-m", __name__, "--sleep-loop", str(seconds), "--plant", "wxai"),
+        stdin=asyncio.subprocess.DEVNULL,
+        stdout=asyncio.subprocess.PIPE,
+    )
+    try:
+        out, _ = await asyncio.wait_for(proc.communicate(), seconds + START_TIMEOUT_S)
+    except TimeoutError:
+        proc.kill()
+        await proc.wait()
+        raise
+    if proc.returncode != 0:
+        raise RuntimeError(f"asyncio.sleep baseline exited with {proc.returncode}")
+    timing = json.loads(out)
+    return {
+        "name": "asyncio.sleep, idle",
+        "kind": "lateness",
+        "pacing": "asyncio.sleep",
+        "load": "idle",
+        **_lateness(timing),
+    }
+
+
+# --- CPU cost of one tick --------------------------------------------------------------------
+
+
+def tick_cpu(plant: str, ticks: int = CPU_TICKS) -> Row:
+    """Wall time of `arm.tick` back to back (no sleeping: the cost, not the pacing)."""
+    arm = _build_arm(plant)
+    for k in range(CPU_WARMUP):
+        arm.tick(k * PERIOD_S)
+    costs = np.empty(ticks)
+    clock = time.perf_counter_ns
+    for k in range(ticks):
+        t = (CPU_WARMUP + k) * PERIOD_S
+        a = clock()
+        arm.tick(t)
+        costs[k] = clock() - a
+    us = costs / 1e3
+    return {
+        "name": f"arm.tick CPU µs ({plant})",
+        "kind": "cpu",
+        "plant": plant,
+        "n": ticks,
+        "mean_us": float(us.mean()),
+        "p50_us": float(np.percentile(us, 50)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_us": float(us.max()),
+        "budget_pct_mean": float(us.mean() / (PERIOD_S * 1e6) * 100),
+    }
+
+
+# --- the benchmark -------------------------------------------------------------------------
+
+
+def _ratio(num: Row, den: Row) -> Row:
+    def r(key: str) -> float | None:
+        a, b = num.get(key), den.get(key)
+        return a / b if a is not None and b else None
+
+    return {
+        "name": "ratio sleep/timerfd (idle)",
+        "kind": "ratio",
+        "p50": r("p50_ms"),
+        "p99": r("p99_ms"),
+        "max": r("max_ms"),
+    }
+
+
+def _verdict(row: Row) -> Row:
+    target = row.get("target_p99_ms")
+    if target is not None and row["p99_ms"] is not None:
+        row["meets_target"] = bool(row["p99_ms"] <= target and row["missed"] == 0)
+    return row
+
+
+def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
+    m = machine
+    load = " ".join(f"{x:.2f}" for x in m["loadavg_start"])
+    lines = [
+        f"tick timing, {RATE_HZ:g} Hz, {opts.seconds:g} s per phase "
+        f"(machine: {m['cpu_model']}, {m['cpu_count']} CPUs, {m['platform']}, "
+        f"Python {m['python']}; load average at start {load})",
+        f"{'phase':<34}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'missed':>8}  notes",
+    ]
+
+    def ms(x: float | None) -> str:
+        return f"{x:9.3f}" if x is not None else f"{'-':>9}"
+
+    for row in rows:
+        if row["kind"] == "lateness":
+            notes = []
+            if "target_p99_ms" in row:
+                ok = "ok" if row.get("meets_target") else "MISSED"
+                notes.append(f"target p99≤{row['target_p99_ms']:g}, 0 missed: {ok}")
+            if "client_rate_hz" in row:
+                notes.append(f"client {row['client_rate_hz']:.0f}/s")
+            if "client_rtt_ms_p50" in row:
+                notes.append(
+                    f"rtt p50 {row['client_rtt_ms_p50']:.3f} p99 {row['client_rtt_ms_p99']:.3f} ms"
+                )
+            if row.get("arm_error_state", "none") != "none":
+                notes.append(f"arm error {row['arm_error_state']}")
+            lines.append(
+                f"{row['name']:<34}{ms(row['p50_ms'])}{ms(row['p99_ms'])}{ms(row['max_ms'])}"
+                f"{row['missed']:>8}  {'; '.join(notes)}"
+            )
+        elif row["kind"] == "ratio":
+            cells = "".join(
+                f"{row[k]:8.1f}x" if row[k] is not None else f"{'-':>9}"
+                for k in ("p50", "p99", "max")
+            )
+            lines.append(f"{row['name']:<34}{cells}")
+        elif row["kind"] == "cpu":
+            lines.append(
+                f"{row['name']:<34} mean {row['mean_us']:7.1f}  p99 {row['p99_us']:7.1f}"
+                f"  max {row['max_us']:7.1f}  ({row['budget_pct_mean']:.1f} % of the 2 ms tick)"
+            )
+    checked = [r for r in rows if "meets_target" in r]
+    met = sum(r["meets_target"] for r in checked)
+    lines.append(
+        f"targets: p99 ≤ {TARGET_IDLE_P99_MS:g} ms idle, ≤ {TARGET_LOADED_P99_MS:g} ms loaded, "
+        f"0 missed ticks — met by {met}/{len(checked)} timerfd phases"
+    )
+    lines.append(
+        f"(each timerfd phase is a fresh daemon; its window includes its first ~0.1 s; "
+        f"{m['cpu_count']} CPUs shared with the client and any other jobs on the host)"
+    )
+    return "\n".join(lines)
+
+
+@register("tick_timing", render=render)
+def run(opts: Options) -> list[Row]:
+    """CPU cost first and the baseline next, each alone; then one daemon per load."""
+    cpu = [tick_cpu(plant) for plant in PLANTS]
+
+    async def timed() -> list[Row]:
+        sleep = await sleep_phase(opts.seconds)
+        phases = [_verdict(await timerfd_phase(name, opts.seconds)) for name in LOADS]
+        return [*phases, sleep, _ratio(sleep, phases[0])]
+
+    return [*asyncio.run(timed()), *cpu]
+
+
+def _sleep_loop_main() -> None:
+    """`python -m bench.tick_timing --sleep-loop S`: the baseline, its summary as JSON."""
+    p = argparse.ArgumentParser()
+    p.add_argument("--sleep-loop", type=float, required=True, metavar="SECONDS")
+    p.add_argument("--plant", choices=PLANTS, default="wxai")
+    args = p.parse_args()
+    summary = asyncio.run(sleep_paced(min(args.sleep_loop, 600.0), args.plant))
+    sys.stdout.write(json.dumps(summary) + "\n")
+
+
+if __name__ == "__main__":
+    _sleep_loop_main()
