@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from . import Options, Row, register
+from . import HostLoad, Options, Row, register
 
 RATE_HZ = 500.0
 PERIOD_S = 1.0 / RATE_HZ
@@ -200,6 +200,7 @@ async def timerfd_phase(name: str, seconds: float) -> Row:
     """One fresh daemon, one load for `seconds`, then its own account of its tick timing."""
     from client.lab import LabClient
 
+    host = HostLoad()
     async with daemon("wxai") as port:
         lab = await LabClient("127.0.0.1", port).connect()
         try:
@@ -219,6 +220,7 @@ async def timerfd_phase(name: str, seconds: float) -> Row:
         "missed_in_phase": timing["missed"] - before["missed"],
         "target_p99_ms": TARGET_IDLE_P99_MS if name == "idle" else TARGET_LOADED_P99_MS,
         "arm_error_state": arm["error_state"],
+        "others_cpu_cores": host.others_cores(),
         **client,
     }
 
@@ -273,6 +275,7 @@ async def sleep_paced(seconds: float, plant: str) -> dict[str, Any]:
 
 async def sleep_phase(seconds: float) -> Row:
     """The baseline in its own process, as the daemon is: no client, same plant, same time."""
+    host = HostLoad()
     proc = await asyncio.create_subprocess_exec(
         *(sys.executable, "-m", __name__, "--sleep-loop", str(seconds), "--plant", "wxai"),
         stdin=asyncio.subprocess.DEVNULL,
@@ -293,6 +296,7 @@ async def sleep_phase(seconds: float) -> Row:
         "pacing": "asyncio.sleep",
         "load": "idle",
         **_lateness(timing),
+        "others_cpu_cores": host.others_cores(),
     }
 
 
@@ -300,18 +304,22 @@ async def sleep_phase(seconds: float) -> Row:
 
 
 def tick_cpu(plant: str, ticks: int = CPU_TICKS) -> Row:
-    """Wall time of `arm.tick` back to back (no sleeping: the cost, not the pacing)."""
+    """`arm.tick` back to back (no pacing): wall time, and this thread's CPU time beside it.
+
+    Wall time (`perf_counter_ns`) is what the loop's budget sees; on a shared host its tail is
+    preemption, which the thread's CPU time (`thread_time_ns`) leaves out.
+    """
     arm = _build_arm(plant)
     for k in range(CPU_WARMUP):
         arm.tick(k * PERIOD_S)
-    costs = np.empty(ticks)
-    clock = time.perf_counter_ns
+    wall, cpu = np.empty(ticks), np.empty(ticks)
+    host = HostLoad()
     for k in range(ticks):
         t = (CPU_WARMUP + k) * PERIOD_S
-        a = clock()
+        c, w = time.thread_time_ns(), time.perf_counter_ns()
         arm.tick(t)
-        costs[k] = clock() - a
-    us = costs / 1e3
+        wall[k], cpu[k] = time.perf_counter_ns() - w, time.thread_time_ns() - c
+    us, cpu_us = wall / 1e3, cpu / 1e3
     return {
         "name": f"arm.tick CPU µs ({plant})",
         "kind": "cpu",
@@ -321,7 +329,10 @@ def tick_cpu(plant: str, ticks: int = CPU_TICKS) -> Row:
         "p50_us": float(np.percentile(us, 50)),
         "p99_us": float(np.percentile(us, 99)),
         "max_us": float(us.max()),
+        "thread_cpu_mean_us": float(cpu_us.mean()),
+        "thread_cpu_p99_us": float(np.percentile(cpu_us, 99)),
         "budget_pct_mean": float(us.mean() / (PERIOD_S * 1e6) * 100),
+        "others_cpu_cores": host.others_cores(),
     }
 
 
@@ -374,6 +385,8 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
                 notes.append(
                     f"rtt p50 {row['client_rtt_ms_p50']:.3f} p99 {row['client_rtt_ms_p99']:.3f} ms"
                 )
+            if row.get("others_cpu_cores") is not None:
+                notes.append(f"others {row['others_cpu_cores']:.1f} cores")
             if row.get("arm_error_state", "none") != "none":
                 notes.append(f"arm error {row['arm_error_state']}")
             lines.append(
@@ -388,8 +401,9 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
             lines.append(f"{row['name']:<34}{cells}")
         elif row["kind"] == "cpu":
             lines.append(
-                f"{row['name']:<34} mean {row['mean_us']:7.1f}  p99 {row['p99_us']:7.1f}"
-                f"  max {row['max_us']:7.1f}  ({row['budget_pct_mean']:.1f} % of the 2 ms tick)"
+                f"{row['name']:<34} mean {row['mean_us']:6.1f}  p50 {row['p50_us']:6.1f}"
+                f"  p99 {row['p99_us']:7.1f}  (thread CPU mean {row['thread_cpu_mean_us']:.1f}"
+                f" p99 {row['thread_cpu_p99_us']:.1f}; others {row['others_cpu_cores']:.1f} cores)"
             )
     checked = [r for r in rows if "meets_target" in r]
     met = sum(r["meets_target"] for r in checked)

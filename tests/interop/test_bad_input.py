@@ -40,6 +40,8 @@ pytestmark = pytest.mark.interop
 POSE = [0.3, 0.8, 0.8, 0.2, -0.2, 0.3]
 ELSEWHERE = [0.8, 1.0, 0.6, 0.0, 0.0, 0.0]
 SEED = 20261212
+BURST = 20
+"""Datagrams sent before waiting for the daemon to count them (kernel buffers are finite)."""
 
 
 def position_input(arm_positions: list[float]) -> bytes:
@@ -58,8 +60,9 @@ def hostile_datagrams(seed: int = SEED, n_random: int = 300) -> dict[str, list[b
     return {
         "truncated": [b"", b"\x00", valid[:50], valid[:-1]],
         "oversized": [
-            valid + bytes(2000 - len(valid)),
-            bytes(rng.randrange(256) for _ in range(2000)),
+            valid + bytes(2000 - len(valid)),  # a robot input with a 1887-byte tail
+            b"\x00" + rng.randbytes(1999),  # set_robot_input, random body
+            b"\x01" + rng.randbytes(1999),  # get_robot_output with a body it must not have
         ],
         "random": [rng.randbytes(rng.randrange(0, 300)) for _ in range(n_random)],
         "mode9": [bytes(mode9)],
@@ -94,15 +97,16 @@ def test_foreign_datagrams_are_dropped_while_the_driver_regulates(
     before = emulator.status()
     batch = [d for group in hostile_datagrams().values() for d in group]
 
-    for datagram in batch:
-        stranger.sendto(datagram, (emulator.ip, 50000))
-    wait_until(
-        lambda: (
-            emulator.counters()["udp_foreign"] >= before["counters"]["udp_foreign"] + len(batch)
-        ),
-        5.0,
-        f"{len(batch)} foreign datagrams to be counted",
-    )
+    sent = before["counters"]["udp_foreign"]
+    for i in range(0, len(batch), BURST):  # bursts, so the socket buffer never overflows
+        for datagram in batch[i : i + BURST]:
+            stranger.sendto(datagram, (emulator.ip, 50000))
+        sent += len(batch[i : i + BURST])
+        wait_until(
+            lambda sent=sent: emulator.counters()["udp_foreign"] >= sent,
+            5.0,
+            f"foreign datagrams {i}..{i + BURST} to be counted",
+        )
 
     after = emulator.status()
     print(f"udp: {len(batch)} foreign datagrams; counters {after['counters']}")
