@@ -2,8 +2,12 @@
 
 The daemon paces its loop with a timerfd; the baseline is the loop anyone would write first,
 `asyncio.sleep` to each 2 ms deadline, running the same per-tick work (one arm's `process` and
-`tick`) in its own process for the same time, so the ratio shows what the timerfd buys. Both
-record through `TickTiming`, so lateness (wake − deadline) and missed ticks mean the same.
+`tick`) in its own process for the same time, so the ratio shows what the timerfd buys. Two
+more loops bound the daemon from below: a bare timerfd loop with the same work (what the
+daemon's sockets and lab cost on top) and one with no work (what this machine's scheduler and
+timers allow at all: on a shared VM, that floor can already miss the targets). All record
+through `TickTiming`, so lateness (wake − deadline) and missed ticks mean the same; lateness
+stays under about one period, since a wake-up later than that counts the skipped ticks missed.
 The per-tick CPU cost of `arm.tick` says how much of the 2 ms budget the physics takes.
 
 The daemon has no lab op to reset its timing window, so each phase gets a fresh daemon; its
@@ -236,7 +240,7 @@ def _lateness(timing: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-# --- the asyncio.sleep baseline ----------------------------------------------------------
+# --- the baselines: the same loop outside the daemon ------------------------------------
 
 
 def _build_arm(plant: str, ip: str = BASELINE_IP) -> Any:
@@ -247,55 +251,98 @@ def _build_arm(plant: str, ip: str = BASELINE_IP) -> Any:
     return build_arm(cfg.arms[0], cfg, 0)
 
 
-async def sleep_paced(seconds: float, plant: str) -> dict[str, Any]:
-    """The daemon's tick loop with `asyncio.sleep` in place of the timerfd, same bookkeeping.
+class _Loop:
+    """The daemon's tick bookkeeping (`Daemon._on_tick_timer`), whatever paces the wake-ups.
 
-    Like `Daemon._on_tick_timer`: on a wake-up every due deadline is run (catch-up), lateness
-    is taken against the last of them and the others count as missed.
+    On a wake-up every due deadline is run (catch-up); lateness is taken against the last of
+    them and the others count as missed.
     """
-    from protocol.timerfd import TickTiming, monotonic
 
-    arm = _build_arm(plant)
-    timing = TickTiming()
-    t0 = monotonic() + 0.01
-    end = t0 + seconds
-    index = 0
-    while (deadline := t0 + index * PERIOD_S) < end:
-        await asyncio.sleep(max(0.0, deadline - monotonic()))
-        wake = monotonic()
-        due = max(1, int((wake - t0) / PERIOD_S) + 1 - index)
+    def __init__(self, arm: Any | None) -> None:
+        from protocol.timerfd import TickTiming, monotonic
+
+        self.arm, self.timing, self.clock = arm, TickTiming(), monotonic
+        self.t0 = monotonic() + 0.01
+        self.index = 0
+
+    def wake(self, due: int) -> None:
+        wake = self.clock()
         for _ in range(due):
-            nominal = t0 + index * PERIOD_S
-            arm.process(nominal)
-            arm.tick(nominal)
-            index += 1
-        timing.record(wake - nominal, due - 1)
-    return timing.summary()
+            nominal = self.t0 + self.index * PERIOD_S
+            if self.arm is not None:
+                self.arm.process(nominal)
+                self.arm.tick(nominal)
+            self.index += 1
+        self.timing.record(wake - nominal, due - 1)
+
+    def due_by_clock(self) -> int:
+        return max(1, int((self.clock() - self.t0) / PERIOD_S) + 1 - self.index)
 
 
-async def sleep_phase(seconds: float) -> Row:
-    """The baseline in its own process, as the daemon is: no client, same plant, same time."""
+async def paced_loop(seconds: float, pace: str, arm: Any | None) -> dict[str, Any]:
+    """`pace` "sleep": `asyncio.sleep` to each deadline; "timerfd": a periodic timerfd read
+    through `loop.add_reader`, as the daemon does, without the daemon's sockets around it."""
+    from protocol.timerfd import TimerFd
+
+    loop = _Loop(arm)
+    end = loop.t0 + seconds
+    if pace == "sleep":
+        while (deadline := loop.t0 + loop.index * PERIOD_S) < end:
+            await asyncio.sleep(max(0.0, deadline - loop.clock()))
+            loop.wake(loop.due_by_clock())
+        return loop.timing.summary()
+    timer, done = TimerFd(), asyncio.Event()
+
+    def on_timer() -> None:
+        if expirations := timer.expirations():
+            loop.wake(expirations)
+            if loop.t0 + loop.index * PERIOD_S >= end:
+                done.set()
+
+    running = asyncio.get_running_loop()
+    timer.arm(loop.t0, PERIOD_S)
+    running.add_reader(timer.fd, on_timer)
+    try:
+        await asyncio.wait_for(done.wait(), seconds + 5.0)
+    finally:
+        running.remove_reader(timer.fd)
+        timer.close()
+    return loop.timing.summary()
+
+
+BASELINES = {
+    # name: (pace, work)
+    "asyncio.sleep, idle": ("sleep", "arm"),
+    "bare timerfd loop, same work": ("timerfd", "arm"),
+    "bare timerfd loop, no work": ("timerfd", "none"),
+}
+
+
+async def baseline_phase(name: str, seconds: float) -> Row:
+    """A baseline in its own process, as the daemon is: no client, same plant, same time."""
+    pace, work = BASELINES[name]
     host = HostLoad()
     proc = await asyncio.create_subprocess_exec(
-        *(sys.executable, "-m", __name__, "--sleep-loop", str(seconds), "--plant", "wxai"),
+        *(sys.executable, "-m", __name__, "--loop", str(seconds)),
+        *("--pace", pace, "--work", work),
         stdin=asyncio.subprocess.DEVNULL,
         stdout=asyncio.subprocess.PIPE,
     )
     try:
         out, _ = await asyncio.wait_for(proc.communicate(), seconds + START_TIMEOUT_S)
     except TimeoutError:
-        proc.kill()
+        proc.kill()  # our own child, by its pid
         await proc.wait()
         raise
     if proc.returncode != 0:
-        raise RuntimeError(f"asyncio.sleep baseline exited with {proc.returncode}")
-    timing = json.loads(out)
+        raise RuntimeError(f"baseline {name!r} exited with {proc.returncode}")
     return {
-        "name": "asyncio.sleep, idle",
+        "name": name,
         "kind": "lateness",
-        "pacing": "asyncio.sleep",
+        "pacing": pace,
+        "work": work,
         "load": "idle",
-        **_lateness(timing),
+        **_lateness(json.loads(out)),
         "others_cpu_cores": host.others_cores(),
     }
 
@@ -339,13 +386,13 @@ def tick_cpu(plant: str, ticks: int = CPU_TICKS) -> Row:
 # --- the benchmark -------------------------------------------------------------------------
 
 
-def _ratio(num: Row, den: Row) -> Row:
+def _ratio(name: str, num: Row, den: Row) -> Row:
     def r(key: str) -> float | None:
         a, b = num.get(key), den.get(key)
         return a / b if a is not None and b else None
 
     return {
-        "name": "ratio sleep/timerfd (idle)",
+        "name": name,
         "kind": "ratio",
         "p50": r("p50_ms"),
         "p99": r("p99_ms"),
@@ -367,7 +414,7 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
         f"tick timing, {RATE_HZ:g} Hz, {opts.seconds:g} s per phase "
         f"(machine: {m['cpu_model']}, {m['cpu_count']} CPUs, {m['platform']}, "
         f"Python {m['python']}; load average at start {load})",
-        f"{'phase':<34}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'missed':>8}  notes",
+        f"{'phase':<37}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'missed':>8}  notes",
     ]
 
     def ms(x: float | None) -> str:
@@ -377,8 +424,8 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
         if row["kind"] == "lateness":
             notes = []
             if "target_p99_ms" in row:
-                ok = "ok" if row.get("meets_target") else "MISSED"
-                notes.append(f"target p99≤{row['target_p99_ms']:g}, 0 missed: {ok}")
+                ok = "met" if row.get("meets_target") else "NOT met"
+                notes.append(f"target p99≤{row['target_p99_ms']:g} & 0 missed {ok}")
             if "client_rate_hz" in row:
                 notes.append(f"client {row['client_rate_hz']:.0f}/s")
             if "client_rtt_ms_p50" in row:
@@ -390,7 +437,7 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
             if row.get("arm_error_state", "none") != "none":
                 notes.append(f"arm error {row['arm_error_state']}")
             lines.append(
-                f"{row['name']:<34}{ms(row['p50_ms'])}{ms(row['p99_ms'])}{ms(row['max_ms'])}"
+                f"{row['name']:<37}{ms(row['p50_ms'])}{ms(row['p99_ms'])}{ms(row['max_ms'])}"
                 f"{row['missed']:>8}  {'; '.join(notes)}"
             )
         elif row["kind"] == "ratio":
@@ -398,12 +445,14 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
                 f"{row[k]:8.1f}x" if row[k] is not None else f"{'-':>9}"
                 for k in ("p50", "p99", "max")
             )
-            lines.append(f"{row['name']:<34}{cells}")
+            lines.append(f"{row['name']:<37}{cells}")
         elif row["kind"] == "cpu":
+            others = row["others_cpu_cores"]
             lines.append(
-                f"{row['name']:<34} mean {row['mean_us']:6.1f}  p50 {row['p50_us']:6.1f}"
+                f"{row['name']:<37} mean {row['mean_us']:6.1f}  p50 {row['p50_us']:6.1f}"
                 f"  p99 {row['p99_us']:7.1f}  (thread CPU mean {row['thread_cpu_mean_us']:.1f}"
-                f" p99 {row['thread_cpu_p99_us']:.1f}; others {row['others_cpu_cores']:.1f} cores)"
+                f" p99 {row['thread_cpu_p99_us']:.1f}"
+                + (f"; others {others:.1f} cores)" if others is not None else ")")
             )
     checked = [r for r in rows if "meets_target" in r]
     met = sum(r["meets_target"] for r in checked)
@@ -412,34 +461,47 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
         f"0 missed ticks — met by {met}/{len(checked)} timerfd phases"
     )
     lines.append(
-        f"(each timerfd phase is a fresh daemon; its window includes its first ~0.1 s; "
-        f"{m['cpu_count']} CPUs shared with the client and any other jobs on the host)"
+        f"(each timerfd phase is a fresh daemon, its window from its first tick; "
+        f"{m['cpu_count']} CPUs shared by the daemon, the client and any other jobs: "
+        f"'others' is the CPU the rest of the host used meanwhile)"
     )
     return "\n".join(lines)
 
 
 @register("tick_timing", render=render)
 def run(opts: Options) -> list[Row]:
-    """CPU cost first and the baseline next, each alone; then one daemon per load."""
+    """CPU cost first, then the baselines, then one daemon per load: one at a time, so that
+    nothing of ours competes with what is being measured but the load itself."""
     cpu = [tick_cpu(plant) for plant in PLANTS]
 
     async def timed() -> list[Row]:
-        sleep = await sleep_phase(opts.seconds)
+        baselines = [await baseline_phase(name, opts.seconds) for name in BASELINES]
         phases = [_verdict(await timerfd_phase(name, opts.seconds)) for name in LOADS]
-        return [*phases, sleep, _ratio(sleep, phases[0])]
+        sleep, bare, floor = baselines
+        return [
+            *phases,
+            sleep,
+            _ratio("ratio sleep/timerfd daemon (idle)", sleep, phases[0]),
+            bare,
+            _ratio("ratio sleep/bare timerfd loop", sleep, bare),
+            floor,
+        ]
 
     return [*asyncio.run(timed()), *cpu]
 
 
-def _sleep_loop_main() -> None:
-    """`python -m bench.tick_timing --sleep-loop S`: the baseline, its summary as JSON."""
+def _loop_main() -> None:
+    """`python -m bench.tick_timing --loop S --pace P --work W`: one baseline, as JSON."""
     p = argparse.ArgumentParser()
-    p.add_argument("--sleep-loop", type=float, required=True, metavar="SECONDS")
+    p.add_argument("--loop", type=float, required=True, metavar="SECONDS")
+    p.add_argument("--pace", choices=("sleep", "timerfd"), required=True)
+    p.add_argument("--work", choices=("arm", "none"), required=True)
     p.add_argument("--plant", choices=PLANTS, default="wxai")
     args = p.parse_args()
-    summary = asyncio.run(sleep_paced(min(args.sleep_loop, 600.0), args.plant))
+    arm = _build_arm(args.plant) if args.work == "arm" else None
+    summary = asyncio.run(paced_loop(min(args.loop, 600.0), args.pace, arm))
     sys.stdout.write(json.dumps(summary) + "\n")
 
 
 if __name__ == "__main__":
-    _sleep_loop_main()
+    _loop_main()

@@ -287,15 +287,28 @@ class Arm:
     """How often a mode switch hit the ordering bug and had to be retried."""
 
     def configure(self, clear_error: bool = False) -> None:
+        """The vendor call. If the previous session's last mode switch (cleanup's idle) hit
+        the ordering bug, the latched mode mismatch is cleared with an `EmulatorRaceWarning`."""
         import trossen_arm as ta
 
-        self.driver.configure(
-            ta.Model.wxai_v0,
-            ta.StandardEndEffector.wxai_v0_follower,
-            self.emu.ip,
-            clear_error,
-            CONFIGURE_TIMEOUT_S,
-        )
+        def configure(clear: bool) -> None:
+            self.driver.configure(
+                ta.Model.wxai_v0,
+                ta.StandardEndEffector.wxai_v0_follower,
+                self.emu.ip,
+                clear,
+                CONFIGURE_TIMEOUT_S,
+            )
+
+        try:
+            configure(clear_error)
+        except RuntimeError as exc:
+            if MODE_MISMATCH not in str(exc):
+                raise
+            self.races += 1
+            warnings.warn(EmulatorRaceWarning(f"configure found: {exc}"), stacklevel=2)
+            self.driver.cleanup()
+            configure(True)
 
     def recover(self) -> None:
         """`configure(clear_error=True)`; configure on a configured driver is a no-op (the
@@ -305,14 +318,17 @@ class Arm:
 
     def settled(self, datagrams: int = 20) -> str:
         """Wait until the emulator has taken `datagrams` more real-time inputs (so any input
-        the driver sent before the last TCP request has been applied); its error state."""
+        the driver sent before the last TCP request has been applied), or has latched an
+        error (after which the driver's daemon stops sending); the error state."""
         start = self.emu.counters()["udp_received"]
-        wait_until(
-            lambda: self.emu.counters()["udp_received"] >= start + datagrams,
-            2.0,
-            f"{datagrams} more datagrams from the driver",
-        )
-        return str(self.emu.status()["error_state"])
+
+        def done() -> str | None:
+            status = self.emu.status()
+            if status["error_state"] != "none":
+                return str(status["error_state"])
+            return "none" if status["counters"]["udp_received"] >= start + datagrams else None
+
+        return wait_until(done, 2.0, f"{datagrams} more datagrams from the driver")
 
     def driver_error(self, timeout: float = 2.0) -> str:
         """Poll the driver until its daemon's exception surfaces; the message."""
@@ -420,6 +436,11 @@ class RawClient:
             return False
 
     def close(self) -> None:
+        """Half-close and wait for the controller's EOF: once it has closed its side it has
+        also let this client go, so the next connection is not refused as a second client."""
+        with contextlib.suppress(OSError):
+            self.sock.shutdown(socket.SHUT_WR)
+            self.closed_by_peer()
         self.sock.close()
 
     def __enter__(self) -> RawClient:

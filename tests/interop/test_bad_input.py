@@ -159,7 +159,7 @@ def test_malformed_datagrams_from_the_endpoint_are_answered_and_counted(
 
         clear = SetConfigurationRequest(ConfigurationAddress.ERROR_STATE, ErrorState.NONE)
         assert raw.request(clear) == StatusReply(ErrorState.NONE)
-    wait_until(lambda: emulator.status()["endpoint"] is None, 2.0, "the raw session to end")
+    assert emulator.status()["endpoint"] is None, "the session's endpoint is forgotten"
     assert emulator.alive
 
     arm = connect(emulator)
@@ -196,7 +196,6 @@ def test_hostile_tcp_frames_never_crash_the_daemon(
         raw.sock.sendall(b"\xff\xff" + bytes(64))
         assert raw.closed_by_peer()
     assert emulator.counters()["tcp_malformed"] == 1
-    wait_until(lambda: emulator.status()["endpoint"] is None, 2.0, "the connection to be let go")
 
     with RawClient(emulator.ip) as raw:
         for payload in (b"\x03\x0e", b"\x03\xff", b"\x02\x0e\x00"):  # get 14, get 255, set 14
@@ -204,28 +203,26 @@ def test_hostile_tcp_frames_never_crash_the_daemon(
             assert raw.recv_payload() == bytes([ErrorState.INVALID_CONFIGURATION_ADDRESS])
 
     rng = random.Random(SEED)
-    replies = closes = 0
+    reconnects = 0
     raw = RawClient(emulator.ip)
     try:
         for _ in range(200):
             command = rng.randrange(7) if rng.random() < 0.5 else rng.randrange(256)
             payload = bytes([command]) + rng.randbytes(rng.randrange(0, 64))
             raw.send_payload(payload)
-            if raw.recv_payload() is None:  # a reboot closes the connection: reconnect
-                closes += 1
+            reply = raw.recv_payload()
+            assert reply is not None, f"no reply to {payload.hex(' ')}"
+            if command == 6:  # a reboot closes the connection (see the xfail below)
+                reconnects += 1
                 raw.close()
-                wait_until(lambda: emulator.status()["endpoint"] is None, 2.0, "the close")
                 raw = RawClient(emulator.ip)
-            else:
-                replies += 1
     finally:
         raw.close()
     counters = emulator.counters()
-    print(f"tcp: 200 random frames, {replies} replies, {closes} closes; counters {counters}")
-    assert replies + closes == 200
+    print(f"tcp: 200 random frames, all answered, {reconnects} reconnects; counters {counters}")
     assert counters["tcp_malformed"] > 1
+    assert counters["tcp_refused"] == 0
     assert emulator.alive
-    wait_until(lambda: emulator.status()["endpoint"] is None, 2.0, "the raw client to go")
 
     driver = ta.TrossenArmDriver()
     with pytest.raises(RuntimeError, match="Invalid configuration address"):
@@ -251,3 +248,16 @@ def test_garbage_on_the_lab_port_is_answered(emulator: Emulator) -> None:
         reply = msgpack.unpackb(s.recv(65536), raw=False)
         assert reply["ok"] is False
     assert emulator.status()["error_state"] == "none"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="emulator bug: server.py _serve_tcp closes the connection after any payload whose "
+    "first byte is 6, even a malformed reboot request the firmware rejected (no reboot happened)",
+)
+def test_a_malformed_reboot_request_is_not_a_reboot(emulator: Emulator) -> None:
+    with RawClient(emulator.ip) as raw:
+        raw.send_payload(b"\x06\x01\x02")  # reboot takes no argument: WrongLength
+        assert raw.recv_payload() == bytes([ErrorState.NONE])
+        assert emulator.counters()["tcp_malformed"] == 1
+        assert not raw.closed_by_peer(0.5), "the controller did not restart, yet hung up"

@@ -341,15 +341,6 @@ def test_malformed_request_names_the_field(message: Any, field: str) -> None:
     assert isinstance(caught.value, ProtocolError)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "protocol/lab.py:244-248 accepts any int/float in fault params, including NaN and "
-        "±inf; emulator/server.py:541 then writes a NaN std into encoder_noise_std and every "
-        "reported position becomes NaN. Suggested fix: also require math.isfinite(v) and "
-        "raise InvalidField naming params and the key"
-    ),
-)
 @pytest.mark.parametrize("bad", [NAN, INF, -INF], ids=["nan", "inf", "-inf"])
 def test_non_finite_fault_params_are_rejected(bad: float) -> None:
     with pytest.raises(LabError, match="params"):
@@ -536,29 +527,11 @@ def test_lab_stream_accepts_a_message_within_its_bound() -> None:
     ]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "protocol/lab.py:341 formats the module constant MAX_LAB_MESSAGE (1048576) into the "
-        "error, not the bound the LabStream was built with; suggested fix: keep max_message "
-        "on self and format that"
-    ),
-)
 def test_lab_stream_bound_error_names_its_own_bound() -> None:
     with pytest.raises(LabError, match="1024"):
         list(LabStream(max_message=1024).feed(_oversized()))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "protocol/lab.py:349 does not catch TypeError: a msgpack map whose key is an array or "
-        "a map (b'\\x81\\x90\\x01', b'\\x81\\x80\\x01') makes msgpack raise "
-        "TypeError('unhashable type'), which escapes LabStream.feed; emulator/server.py:357 "
-        "only catches ProtocolError, so one such message ends the lab connection without a "
-        "reply. Suggested fix: add TypeError to the except tuple"
-    ),
-)
 @settings(max_examples=300)
 @given(st.binary(max_size=2000))
 @example(b"\x81\x90\x01")
@@ -567,18 +540,3 @@ def test_lab_stream_garbage_raises_only_lab_error(data: bytes) -> None:
     lab = LabStream(max_message=1024)
     with contextlib.suppress(LabError):
         list(lab.feed(data))
-
-
-_MAP_HEADERS = {*range(0x80, 0x90), 0xDE, 0xDF}
-
-
-@settings(max_examples=300)
-@given(st.binary(max_size=2000).map(lambda b: bytes(x for x in b if x not in _MAP_HEADERS)))
-def test_lab_stream_map_free_garbage_raises_only_lab_error(data: bytes) -> None:
-    """The property above, on bytes with no map header (so no unhashable key) until it is fixed."""
-    lab = LabStream(max_message=1024)
-    for i in range(0, len(data), 500):
-        try:
-            list(lab.feed(data[i : i + 500]))
-        except LabError:
-            return

@@ -290,16 +290,6 @@ def test_palm_mass_changes_gravity_the_right_way(desc: ArmDescription, delta: fl
     assert np.sign(changed[2] - base[2]) == np.sign(delta)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "protocol/model.py:266-269 gives the payload body pos=tool frame but never sets its "
-        "ipos; MjSpec's unset ipos compiles to the body pos, so the payload's CoM lands at "
-        "2 × t_flange_tool (0.312 m past the flange, not 0.156 m) and its shoulder torque is "
-        "1.91 N·m instead of 1.15 N·m for 0.5 kg. Suggested fix: payload.ipos = [0, 0, 0] "
-        "(and iquat = [1, 0, 0, 0])"
-    ),
-)
 def test_payload_adds_gravity_at_the_tool_frame(desc: ArmDescription) -> None:
     payload = 0.5
     base = ArmDynamics(desc).gravity(np.zeros(7))

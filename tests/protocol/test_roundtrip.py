@@ -7,6 +7,7 @@ floats are float32-representable so a value survives the wire unchanged. Where N
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import struct
@@ -386,15 +387,21 @@ def _is_signalling_nan(bits: int) -> bool:
     return (bits >> 23) & 0xFF == 0xFF and bits & 0x7FFFFF != 0 and not bits & 0x400000
 
 
+_SNAN = b"\x01\x00\x80\x7f"
+"""A float32 signalling NaN (exponent all ones, quiet bit 22 clear, payload 1)."""
+
+
 def _quieten(raw: bytes) -> bytes:
-    """Set the quiet bit of every signalling NaN (those are the xfail below)."""
+    """Set the quiet bit of every signalling NaN."""
     words = struct.unpack(f"<{len(raw) // 4}I", raw)
     words = tuple(w | 0x400000 if _is_signalling_nan(w) else w for w in words)
     return struct.pack(f"<{len(words)}I", *words)
 
 
 def _raw_floats(n: int) -> st.SearchStrategy[bytes]:
-    """Any n float32 bit patterns except signalling NaNs."""
+    """Any n float32 bit patterns except signalling NaNs, which only a robot input keeps (its
+    union is uninitialised memory in the vendor driver); outputs and configuration values are
+    encoded from Python floats, so they never carry one."""
     return st.binary(min_size=4 * n, max_size=4 * n).map(_quieten)
 
 
@@ -402,7 +409,7 @@ raw_joint_input = st.builds(
     lambda mode, pad, values: bytes([mode]) + pad + values,
     st.integers(0, max(Mode)),
     st.binary(min_size=3, max_size=3),
-    _raw_floats(3),
+    st.one_of(st.binary(min_size=12, max_size=12), st.sampled_from([_SNAN * 3, b"\xff" * 12])),
 )
 
 
@@ -439,25 +446,22 @@ def test_any_float_configuration_bytes_roundtrip(
     assert encode_configuration(address, decode_configuration(address, raw)) == raw
 
 
-_SNAN = b"\x01\x00\x80\x7f"
-"""A float32 signalling NaN (exponent all ones, quiet bit 22 clear, payload 1)."""
-_PYTHON_QUIETS_SNAN = struct.pack("<f", struct.unpack("<f", _SNAN)[0]) != _SNAN
-
-
-@pytest.mark.xfail(
-    _PYTHON_QUIETS_SNAN,
-    strict=True,
-    reason=(
-        "protocol/wire/realtime.py:161/172 keep the union as Python floats: struct's float32 "
-        "unpack/pack quiets a signalling NaN (sets bit 22), so a captured datagram whose "
-        "uninitialised union bytes happen to be an sNaN does not re-encode byte for byte, "
-        "contrary to the module docstring"
-    ),
-)
 def test_signalling_nan_in_unused_union_reencodes_byte_for_byte() -> None:
+    """Python's float32 unpack/pack quiets an sNaN; the decoder keeps the union's raw bytes."""
     record = b"\x00" + b"\xaa\xbb\xcc" + _SNAN * 3  # idle: every float is don't-care
     datagram = b"\x00" + record * NUM_JOINTS
     assert encode_udp_request(decode_udp_request(datagram)) == datagram
+
+
+def test_changed_values_are_encoded_not_the_captured_bytes() -> None:
+    """The raw union is reused only while it still holds the values: an edit is sent."""
+    record = b"\x01" + b"\x00\x00\x00" + _SNAN * 3
+    decoded = decode_udp_request(b"\x00" + record * NUM_JOINTS)
+    assert isinstance(decoded, RobotInput)
+    edited = dataclasses.replace(decoded.joints[0], values=(1.0, 2.0, 3.0))
+    datagram = encode_udp_request(RobotInput((edited, *decoded.joints[1:])))
+    assert datagram[1:17] == b"\x01\x00\x00\x00" + struct.pack("<3f", 1.0, 2.0, 3.0)
+    assert datagram[17:] == record * (NUM_JOINTS - 1)
 
 
 # --- framing ---------------------------------------------------------------------------------
