@@ -159,6 +159,25 @@ class HostLoop:
                 await self.lab.advance(self.period_s, expect_inputs=driver.stats.sent)
         raise ConnectionLost(f"no output from {driver.host} within 1000 host periods")
 
+    def _step(
+        self, k: int, trace: Trace, arrived: list[Reception], last: Reception | None, late: float
+    ) -> Reception | None:
+        """One host tick on the newest output: command, record. None: stop (error state)."""
+        newest = self._newest(arrived) or last
+        if newest is None:
+            raise RuntimeError("no output from the controller yet")
+        if newest is last:
+            trace.stale_ticks += 1
+        obs = _observation(k * self.period_s, newest.output)
+        cmd = self.controller(obs)
+        self.driver.send(cmd)
+        self._record(trace, k, obs, cmd, newest.rtt_s, late)
+        if obs.error_state != ErrorState.NONE:
+            trace.error_state = obs.error_state
+            if self.stop_on_error:
+                return None
+        return newest
+
     async def _run_virtual(self, steps: int, trace: Trace) -> None:
         assert self.lab is not None
         driver = self.driver
@@ -166,20 +185,9 @@ class HostLoop:
         for k in range(steps):
             driver.poll()
             await self.lab.advance(0.0, expect_inputs=driver.stats.sent)
-            newest = self._newest(driver.drain()) or last
-            if newest is None:
-                raise RuntimeError("no output from the controller yet")
-            if newest is last:
-                trace.stale_ticks += 1
-            last = newest
-            obs = _observation(k * self.period_s, newest.output)
-            cmd = self.controller(obs)
-            driver.send(cmd)
-            self._record(trace, k, obs, cmd, newest.rtt_s, 0.0)
-            if obs.error_state != ErrorState.NONE:
-                trace.error_state = obs.error_state
-                if self.stop_on_error:
-                    return
+            last = self._step(k, trace, driver.drain(), last, 0.0)
+            if last is None:
+                return
             await self.lab.advance(self.period_s, expect_inputs=driver.stats.sent)
 
     async def _run_realtime(self, steps: int, trace: Trace) -> None:
@@ -204,25 +212,14 @@ class HostLoop:
                     k += expirations - 1
                 deadline = t0 + k * self.period_s
                 late = time.monotonic() - deadline
-                driver.drain()
+                arrived = driver.drain()  # outputs since the last tick still count
                 driver.poll()
                 with contextlib.suppress(ConnectionLost):
                     # The poll's own reply if the path is short; else the newest that came.
                     await driver.wait_output(0.4 * self.period_s)
-                newest = self._newest(driver.drain()) or last
-                if newest is None:
-                    raise RuntimeError("no output from the controller yet")
-                if newest is last:
-                    trace.stale_ticks += 1
-                last = newest
-                obs = _observation(k * self.period_s, newest.output)
-                cmd = self.controller(obs)
-                driver.send(cmd)
-                self._record(trace, k, obs, cmd, newest.rtt_s, late)
-                if obs.error_state != ErrorState.NONE:
-                    trace.error_state = obs.error_state
-                    if self.stop_on_error:
-                        return
+                last = self._step(k, trace, arrived + driver.drain(), last, late)
+                if last is None:
+                    return
                 k += 1
         finally:
             loop.remove_reader(timer.fd)

@@ -174,9 +174,7 @@ def decode_udp_request(datagram: bytes, num_joints: int = NUM_JOINTS) -> UdpRequ
 def encode_udp_request(request: UdpRequest) -> bytes:
     if isinstance(request, OutputRequest):
         return bytes([UdpCommand.GET_ROBOT_OUTPUT])
-    return bytes([UdpCommand.SET_ROBOT_INPUT]) + b"".join(
-        _encode_joint(j) for j in request.joints
-    )
+    return bytes([UdpCommand.SET_ROBOT_INPUT]) + b"".join(_encode_joint(j) for j in request.joints)
 
 
 def _same(a: float, b: float) -> bool:
