@@ -225,40 +225,43 @@ def _die_with_parent() -> None:
         _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def launch(*args: str, ip: str | None = None) -> Emulator:
-    """Start `python -m emulator` on a fresh loopback address and wait for its start line."""
-    ip = ip or next_address()
+def _spawn(ip: str, args: tuple[str, ...]) -> Emulator:
     lab_port = free_tcp_port()
-    command = [
-        sys.executable,
-        "-m",
-        "emulator",
-        "--arm-ip",
-        ip,
-        "--lab-port",
-        str(lab_port),
-        *args,
-    ]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    command = [sys.executable, "-m", "emulator", "--arm-ip", ip, "--lab-port", str(lab_port)]
     process = subprocess.Popen(
-        command,
+        [*command, *args],
         cwd=REPO,
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
-        env=env,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
         preexec_fn=_die_with_parent if _LIBC is not None else None,
     )
-    emu = Emulator(ip, lab_port, tuple(args), process)
+    emu = Emulator(ip, lab_port, args, process)
     emu.start_reader()
-    try:
-        emu.wait_event("start", START_TIMEOUT_S)
-    except BaseException:
-        with contextlib.suppress(Exception):
-            process.kill()
-            process.wait(5.0)
-        raise
     return emu
+
+
+def launch(*args: str, attempts: int = 3) -> Emulator:
+    """Start `python -m emulator` on a fresh loopback address and wait for its start line.
+
+    If another run took the address (or the lab port) between our probe and the daemon's
+    bind, the daemon exits 2 after logging a "bind" event: try the next address.
+    """
+    for attempt in range(attempts):
+        emu = _spawn(next_address(), args)
+        try:
+            emu.wait_event("start", START_TIMEOUT_S)
+            return emu
+        except AssertionError:
+            if emu.process.poll() == 2 and emu.events("bind") and attempt < attempts - 1:
+                continue
+            raise
+        finally:
+            if emu.process.poll() is None and not emu.events("start"):
+                emu.process.kill()
+                emu.process.wait(5.0)
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def shutdown(emu: Emulator) -> None:
