@@ -11,6 +11,7 @@ import contextlib
 import functools
 import logging
 import math
+import socket
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,7 +37,7 @@ from protocol.lab import (
 )
 from protocol.model import ArmDynamics, PlantExtras
 from protocol.timerfd import TickTiming, TimerFd, monotonic
-from protocol.wire import FrameDecoder, FrameTooLarge, JointCharacteristic, frame
+from protocol.wire import FrameDecoder, FrameTooLarge, JointCharacteristic, TcpCommand, frame
 
 from .arm import Address, Arm, Datagram, make_links
 from .config import ArmConfig, DaemonConfig
@@ -49,8 +50,9 @@ log = logging.getLogger("emulator")
 SLOW_FRAME_S = 10.0
 """A TCP frame that stays incomplete this long is a slow-loris: the connection is closed."""
 BARRIER_TIMEOUT_S = 5.0
-STICTION_MARGIN = 1.25
-STICTION_FLOOR = (0.02, 0.02, 0.02, 0.02, 0.02, 0.02, 0.5)
+REBOOT_REQUEST = bytes([TcpCommand.REBOOT])
+STICTION_MARGIN = 1.1
+STICTION_FLOOR = (0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.3)
 ARM_DAMPING = (0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 5.0)
 """Unmodelled viscous friction of the real joints (N·m·s/rad; N·s/m for the gripper)."""
 
@@ -120,22 +122,49 @@ class Subscription:
         self.writer.write(pack(message))
 
 
-class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, daemon: Daemon, arm: Arm) -> None:
+class _UdpEndpoint:
+    """One arm's real-time socket, read to empty on every wake-up.
+
+    A plain non-blocking socket rather than asyncio's DatagramTransport, which reads one
+    datagram per loop iteration: the firmware sees its channels in arrival order only if the
+    configuration channel can drain every datagram queued ahead of a TCP request (a mode change
+    must not overtake the inputs the driver sent before it).
+    """
+
+    def __init__(self, daemon: Daemon, arm: Arm, port: int) -> None:
         self.daemon, self.arm = daemon, arm
-        self.transport: asyncio.DatagramTransport | None = None
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((arm.ip, port))
+        self.send_dropped = 0
 
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]
+    def drain(self) -> int:
+        """Handle every datagram already queued; returns how many."""
+        count = 0
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # ICMP errors surface here; the socket stays usable
+                log.debug("udp error on %s: %s", self.arm.ip, exc)
+                continue
+            count += 1
+            source: Address = (str(addr[0]), int(addr[1]))
+            self.daemon.send(self.arm, self.arm.udp_datagram(data, source, self.daemon.now()))
+        if count:
+            self.daemon.inputs_arrived()
+        return count
 
-    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        source: Address = (str(addr[0]), int(addr[1]))
-        now = self.daemon.now()
-        self.daemon.send(self.arm, self.arm.udp_datagram(data, source, now))
-        self.daemon.inputs_arrived()
+    def sendto(self, data: bytes, address: Address) -> None:
+        try:
+            self.sock.sendto(data, address)
+        except (BlockingIOError, OSError):
+            self.send_dropped += 1  # a full buffer or a vanished peer: UDP may lose it
 
-    def error_received(self, exc: Exception) -> None:
-        log.debug("udp error on %s: %s", self.arm.ip, exc)
+    def close(self) -> None:
+        self.sock.close()
 
 
 @dataclass
@@ -145,7 +174,8 @@ class Daemon:
     timing: TickTiming = field(default_factory=TickTiming)
     virtual_now: float = 0.0
     _tick_index: int = 0
-    _udp: dict[str, _UdpProtocol] = field(default_factory=dict)
+    _udp: dict[str, _UdpEndpoint] = field(default_factory=dict)
+    _tcp_clients: set[asyncio.Task[None]] = field(default_factory=set)
     _servers: list[asyncio.AbstractServer] = field(default_factory=list)
     _subscriptions: list[Subscription] = field(default_factory=list)
     _arrivals: asyncio.Event = field(default_factory=asyncio.Event)
@@ -177,10 +207,8 @@ class Daemon:
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
         for arm in self.arms:
-            _, udp = await loop.create_datagram_endpoint(
-                functools.partial(_UdpProtocol, self, arm),
-                local_addr=(arm.ip, self.config.udp_port),
-            )
+            udp = _UdpEndpoint(self, arm, self.config.udp_port)
+            loop.add_reader(udp.sock.fileno(), udp.drain)
             self._udp[arm.ip] = udp
             server = await asyncio.start_server(
                 functools.partial(self._serve_tcp, arm), arm.ip, self.config.tcp_port
@@ -223,9 +251,14 @@ class Daemon:
             server.close()
         for sub in self._subscriptions:
             sub.writer.close()
+        for task in list(self._tcp_clients):
+            task.cancel()
+        if self._tcp_clients:
+            await asyncio.wait(self._tcp_clients, timeout=0.5)
         for udp in self._udp.values():
-            if udp.transport is not None:
-                udp.transport.close()
+            loop.remove_reader(udp.sock.fileno())
+            udp.close()
+        self._udp.clear()
         for server in self._servers:
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(server.wait_closed(), 0.5)
@@ -296,10 +329,10 @@ class Daemon:
 
     def send(self, arm: Arm, datagrams: list[Datagram]) -> None:
         udp = self._udp.get(arm.ip)
-        if udp is None or udp.transport is None:
+        if udp is None:
             return
         for data, address in datagrams:
-            udp.transport.sendto(data, address)
+            udp.sendto(data, address)
 
     def inputs_arrived(self) -> None:
         self._arrivals.set()
@@ -316,7 +349,11 @@ class Daemon:
         if not arm.tcp_connect(peer, self.now()):
             writer.close()
             return
+        task = asyncio.current_task()
+        if task is not None:
+            self._tcp_clients.add(task)
         decoder = FrameDecoder()
+        udp = self._udp.get(arm.ip)
         try:
             while True:
                 timeout = SLOW_FRAME_S if decoder.pending else None
@@ -340,16 +377,22 @@ class Daemon:
                     break
                 reboot = False
                 for payload in payloads:
+                    if udp is not None:
+                        udp.drain()  # inputs that arrived first are handled first
                     writer.write(frame(arm.tcp_payload(payload, self.now())))
-                    reboot = reboot or payload[:1] == b"\x06"
+                    reboot = reboot or payload == REBOOT_REQUEST
                 await writer.drain()
                 if reboot:
                     break  # the controller restarts: the driver must reconnect
         except (ConnectionError, OSError) as exc:
             arm.log.info("tcp_lost", "connection %s:%d lost: %s", peer[0], peer[1], exc)
+        except asyncio.CancelledError:
+            pass  # the daemon is stopping
         finally:
             arm.tcp_disconnect(peer, self.now())
             writer.close()
+            if task is not None:
+                self._tcp_clients.discard(task)
 
     # --- lab control plane ----------------------------------------------------------------
 

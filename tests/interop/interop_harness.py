@@ -26,7 +26,6 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -273,45 +272,23 @@ def shutdown(emu: Emulator) -> None:
     assert elapsed < STOP_TIMEOUT_S
 
 
-MODE_MISMATCH = "Robot input with modes different than configured modes received"
-
-
-class EmulatorRaceWarning(UserWarning):
-    """A mode switch hit the emulator's UDP/TCP ordering bug (see test_channel_order.py)."""
-
-
 @dataclass
 class Arm:
     """A configured vendor driver and the emulator it talks to."""
 
     driver: Any
     emu: Emulator
-    races: int = 0
-    """How often a mode switch hit the ordering bug and had to be retried."""
 
     def configure(self, clear_error: bool = False) -> None:
-        """The vendor call. If the previous session's last mode switch (cleanup's idle) hit
-        the ordering bug, the latched mode mismatch is cleared with an `EmulatorRaceWarning`."""
         import trossen_arm as ta
 
-        def configure(clear: bool) -> None:
-            self.driver.configure(
-                ta.Model.wxai_v0,
-                ta.StandardEndEffector.wxai_v0_follower,
-                self.emu.ip,
-                clear,
-                CONFIGURE_TIMEOUT_S,
-            )
-
-        try:
-            configure(clear_error)
-        except RuntimeError as exc:
-            if MODE_MISMATCH not in str(exc):
-                raise
-            self.races += 1
-            warnings.warn(EmulatorRaceWarning(f"configure found: {exc}"), stacklevel=2)
-            self.driver.cleanup()
-            configure(True)
+        self.driver.configure(
+            ta.Model.wxai_v0,
+            ta.StandardEndEffector.wxai_v0_follower,
+            self.emu.ip,
+            clear_error,
+            CONFIGURE_TIMEOUT_S,
+        )
 
     def recover(self) -> None:
         """`configure(clear_error=True)`; configure on a configured driver is a no-op (the
@@ -344,34 +321,17 @@ class Arm:
             time.sleep(0.002)
         raise AssertionError(f"the driver raised nothing within {timeout:g} s")
 
-    def switch(self, call: Callable[[], object], redo: Callable[[], object] | None = None) -> None:
-        """Run a mode switch (`call`), and make sure no stale input broke it.
-
-        Under CPU load the emulator lets a real-time input that the driver sent *before* a
-        TCP mode change be applied *after* it, which latches robot_input_mode_mismatch (the
-        bug test_channel_order.py pins down). A switch that hits it is recovered and
-        retried, with an `EmulatorRaceWarning`, so each test measures what it is about.
-        `redo` re-establishes what the switch needs (a pose, earlier modes) after recovery.
-        """
-        for attempt in range(3):
-            try:
-                call()
-                state = self.settled()
-                if state == "none":
-                    return
-                message = self.driver_error()
-            except RuntimeError as exc:  # the driver may rethrow it from the switch itself
-                message = str(exc)
-            if MODE_MISMATCH not in message or attempt == 2:
-                raise AssertionError(f"mode switch failed: {message}")
-            self.races += 1
-            warnings.warn(
-                EmulatorRaceWarning(f"mode switch retried after: {message.splitlines()[1]}"),
-                stacklevel=2,
-            )
-            self.recover()
-            if redo is not None:
-                redo()
+    def switch(self, call: Callable[[], object]) -> None:
+        """Run a mode switch (`call`) and check that no input sent before it, applied after
+        it, latched robot_input_mode_mismatch (the controller sees its channels in order)."""
+        try:
+            call()
+            state = self.settled()
+            message = "" if state == "none" else self.driver_error()
+        except RuntimeError as exc:  # the driver may rethrow it from the switch itself
+            message = str(exc)
+        if message:
+            raise AssertionError(f"mode switch failed: {message}")
 
     def move_to(self, pose: list[float], goal_time: float = 1.5) -> None:
         """Position mode on every joint, then a blocking move of the arm joints to `pose`."""

@@ -250,11 +250,6 @@ def test_garbage_on_the_lab_port_is_answered(emulator: Emulator) -> None:
     assert emulator.status()["error_state"] == "none"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="emulator bug: server.py _serve_tcp closes the connection after any payload whose "
-    "first byte is 6, even a malformed reboot request the firmware rejected (no reboot happened)",
-)
 def test_a_malformed_reboot_request_is_not_a_reboot(emulator: Emulator) -> None:
     with RawClient(emulator.ip) as raw:
         raw.send_payload(b"\x06\x01\x02")  # reboot takes no argument: WrongLength

@@ -53,12 +53,6 @@ def endpoint() -> Iterator[socket.socket]:
     udp.close()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="emulator bug: server.py handles a TCP request ahead of UDP datagrams that were "
-    "queued before it (asyncio reads one datagram per loop iteration), so a mode change "
-    "overtakes the driver's in-flight inputs and latches robot_input_mode_mismatch",
-)
 def test_inputs_sent_before_a_mode_change_are_applied_before_it(
     emulator: Emulator, endpoint: socket.socket
 ) -> None:

@@ -59,13 +59,6 @@ def test_signal_stops_the_daemon_within_a_second(
         arm.driver.cleanup()
 
 
-@pytest.mark.xfail(
-    CPYTHON_LOGS_CANCELLED_CLIENTS,
-    strict=True,
-    reason="emulator bug: Daemon.stop (server.py) leaves the driver's _serve_tcp task to be "
-    "cancelled by asyncio.run; this CPython then logs an asyncio ERROR with a CancelledError "
-    "traceback at every stop with a driver attached",
-)
 def test_stop_with_a_driver_attached_logs_no_error(
     emulator: Emulator, connect: Callable[..., Arm]
 ) -> None:

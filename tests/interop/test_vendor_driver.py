@@ -267,10 +267,7 @@ def test_velocity_mode_integrates_to_the_commanded_distance(
     arm = connect(emulator)
     driver = arm.driver
     arm.move_to(POSE)
-    arm.switch(
-        lambda: driver.set_joint_modes([ta.Mode.velocity] + [ta.Mode.position] * 6),
-        redo=lambda: arm.move_to(POSE),
-    )
+    arm.switch(lambda: driver.set_joint_modes([ta.Mode.velocity] + [ta.Mode.position] * 6))
     q0 = driver.get_joint_position(0)
     t0 = time.monotonic()
     driver.set_joint_velocity(0, 0.2, 0.0, False)
@@ -291,10 +288,7 @@ def test_velocity_mode_integrates_to_the_commanded_distance(
 
 def _external_effort_hold(arm: Arm) -> tuple[list[float], str | None]:
     arm.move_to(POSE)
-    arm.switch(
-        lambda: arm.driver.set_arm_modes(ta.Mode.external_effort),
-        redo=lambda: arm.move_to(POSE),
-    )
+    arm.switch(lambda: arm.driver.set_arm_modes(ta.Mode.external_effort))
     assert arm.emu.status()["modes"] == ["external_effort"] * 6 + ["position"]
     return hold_deviation(arm, 2.0)
 
@@ -348,7 +342,7 @@ def test_effort_zero_lets_the_shoulder_fall(
         driver.set_joint_modes([ta.Mode.position, ta.Mode.effort] + [ta.Mode.position] * 5)
 
     arm.move_to(RAISED)
-    arm.switch(release_shoulder, redo=lambda: arm.move_to(RAISED))
+    arm.switch(release_shoulder)
     error = None
     try:
         wait_until(lambda: time.monotonic() - mark["t"] >= 0.2, 1.0, "0.2 s of falling")
