@@ -7,9 +7,7 @@ must be free again (its sockets were closed, not leaked to a lingering process).
 
 from __future__ import annotations
 
-import asyncio.streams
 import contextlib
-import inspect
 import signal
 import socket
 from collections.abc import Callable
@@ -22,12 +20,6 @@ ta = pytest.importorskip(
 )
 
 pytestmark = pytest.mark.interop
-
-CPYTHON_LOGS_CANCELLED_CLIENTS = "cancelled()" not in inspect.getsource(
-    asyncio.streams.StreamReaderProtocol.connection_made
-)
-"""CPython before gh-113538 logs "Exception in callback ..." when a start_server client task
-ends cancelled; the daemon (same interpreter) is clean only if it ends its client tasks."""
 
 
 def bindable(ip: str) -> bool:
