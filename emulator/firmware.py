@@ -14,7 +14,7 @@ limits, error states); where the vendor is silent the choice is documented at th
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import astuple, dataclass, field, replace
 from ipaddress import IPv4Address
 from typing import Any, Protocol
 
@@ -49,6 +49,7 @@ from protocol.wire import (
 from .plants import NUM_JOINTS, Plant
 
 A = ConfigurationAddress
+_IDLE, _POSITION, _VELOCITY, _EXTERNAL_EFFORT, _EFFORT = (int(m) for m in Mode)
 GRIPPER = 6
 AMBIENT_C = 30.0
 OVERHEAT_C = 95.0
@@ -173,6 +174,105 @@ class FirmwareSettings:
         )
 
 
+@dataclass(frozen=True)
+class JointTables:
+    """Limits, calibration and gains as per-joint arrays: what the loop reads every tick."""
+
+    pmin: np.ndarray
+    pmax: np.ndarray
+    ptol: np.ndarray
+    vmax: np.ndarray
+    vtol: np.ndarray
+    emax: np.ndarray
+    etol: np.ndarray
+    corr: np.ndarray
+    vt: np.ndarray
+    c0: np.ndarray
+    c1: np.ndarray
+    cv: np.ndarray
+    offset: np.ndarray
+    gains: np.ndarray
+    """(mode, 8, joint): position kp, ki, kd, imax, then velocity kp, ki, kd, imax."""
+    scale: np.ndarray
+    """Motor units per joint unit: 1 for the arm, 1 / pitch_circle_radius for the gripper."""
+    index: np.ndarray
+    p_lo: np.ndarray
+    p_hi: np.ndarray
+    v_limit: np.ndarray
+    e_limit: np.ndarray
+    """The error bounds: limit ± tolerance."""
+    inv_emax_sq: np.ndarray
+
+    @classmethod
+    def of(cls, d: ArmDescription) -> JointTables:
+        lim = np.array([astuple(x) for x in d.joint_limits], dtype=float).T
+        ch = np.array([astuple(x) for x in d.joint_characteristics], dtype=float).T
+        gains = np.zeros((len(Mode), 8, NUM_JOINTS))
+        for j, params in enumerate(d.motor_parameters):
+            for mode in Mode:
+                mp = params.for_mode(mode)
+                gains[mode, :, j] = astuple(mp.position) + astuple(mp.velocity)
+        scale = np.ones(NUM_JOINTS)
+        if d.end_effector.pitch_circle_radius > 0:
+            scale[GRIPPER] = 1.0 / d.end_effector.pitch_circle_radius
+        pmin, pmax, ptol, vmax, vtol, emax, etol = lim
+        return cls(
+            *lim,
+            *ch,
+            gains,
+            scale,
+            np.arange(NUM_JOINTS),  # type: ignore[call-arg]
+            pmin - ptol,
+            pmax + ptol,
+            vmax + vtol,
+            emax + etol,
+            1.0 / emax**2,
+        )
+
+
+@dataclass(frozen=True)
+class ModeMasks:
+    idle: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    external: np.ndarray
+    raw: np.ndarray
+    effort: np.ndarray
+    """external_effort or effort: every gain is zeroed inside the envelope."""
+    wall_position: np.ndarray
+    """Modes whose position loop acts only outside the envelope (velocity and the effort modes)."""
+    compensated: np.ndarray
+    """Modes with model feed-forward (position, velocity, external_effort)."""
+    gains: np.ndarray
+
+    @classmethod
+    def of(cls, modes: np.ndarray, t: JointTables) -> ModeMasks:
+        idle, pos, vel = modes == _IDLE, modes == _POSITION, modes == _VELOCITY
+        ext, raw = modes == _EXTERNAL_EFFORT, modes == _EFFORT
+        return cls(
+            idle,
+            pos,
+            vel,
+            ext,
+            raw,
+            ext | raw,
+            vel | ext | raw,
+            pos | vel | ext,
+            t.gains[modes, :, t.index].T.copy(),
+        )
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What the drives hold for one tick."""
+
+    target: np.ndarray
+    v_ff: np.ndarray
+    tau_ff: np.ndarray
+    gains: np.ndarray
+    effort_mode: np.ndarray
+
+
 def friction_compensation(
     qd: np.ndarray,
     tau_id: np.ndarray,
@@ -183,8 +283,7 @@ def friction_compensation(
 ) -> np.ndarray:
     """The vendor's friction model: f = c0 + c1·|τ_ID| + cv·|v|, smoothed below v_t."""
     f = c0 + c1 * np.abs(tau_id) + cv * np.abs(qd)
-    vt = np.maximum(vt, 1e-9)
-    return np.where(qd > vt, f, np.where(qd < -vt, -f, f * qd / vt))
+    return f * np.minimum(np.maximum(qd / np.maximum(vt, 1e-9), -1.0), 1.0)
 
 
 class Firmware:
@@ -208,7 +307,20 @@ class Firmware:
         self.faults = Faults()
         self.stats = TickStats()
         self.log: deque[str] = deque(maxlen=LOG_LINES)
+        self._tables: JointTables | None = None
+        self._mask_cache: dict[bytes, ModeMasks] = {}
+        self._tables_for: ArmDescription | None = None
         self._boot(now=0.0)
+
+    @property
+    def tables(self) -> JointTables:
+        """The configuration as arrays, rebuilt only when a configuration write replaced it."""
+        desc = self.config.desc
+        if self._tables is None or self._tables_for is not desc:
+            self._tables = JointTables.of(desc)
+            self._tables_for = desc
+            self._mask_cache.clear()
+        return self._tables
 
     # --- lifecycle ------------------------------------------------------------------------
 
@@ -227,8 +339,10 @@ class Firmware:
         self._i_vel = np.zeros(NUM_JOINTS)
         self.applied_effort = np.zeros(NUM_JOINTS)
         self.compensation = np.zeros(NUM_JOINTS)
+        self._command = np.zeros((NUM_JOINTS, 3))
         self._sample(now)
-        self.output = self._pending
+        self._published = self._pending
+        self._output_cache: RobotOutput | None = None
 
     def reset(self, now: float) -> None:
         """The lab's reset: power-cycle with the arm back at rest (EEPROM kept)."""
@@ -336,6 +450,7 @@ class Firmware:
                 self.latched[j] = JointInput.idle()
             else:  # since fw 1.9.4 velocity and both effort modes start from a zero command
                 self.latched[j] = JointInput(mode)
+            self._command[j] = self.latched[j].values
             self._i_pos[j] = self._i_vel[j] = 0.0
         self.config.modes = tuple(modes)
 
@@ -401,21 +516,21 @@ class Firmware:
                 )
                 return
         self.latched = list(request.joints)
+        self._command = np.array([j.values for j in request.joints], dtype=float)
 
     # --- the loop ------------------------------------------------------------------------
 
     def measured(self) -> tuple[np.ndarray, np.ndarray]:
         """What the encoders say, in kinematic coordinates (offset removed, faults applied)."""
-        offsets = np.array([c.position_offset for c in self.config.desc.joint_characteristics])
-        q = self.plant.q - offsets + self.faults.encoder_bias
+        q = self.plant.q - self.tables.offset + self.faults.encoder_bias
         if self.faults.encoder_noise_std.any():
             q = q + self.rng.normal(0.0, 1.0, NUM_JOINTS) * self.faults.encoder_noise_std
         return q, self.plant.qd.copy()
 
-    def effective_modes(self) -> tuple[Mode, ...]:
+    def effective_modes(self) -> np.ndarray:
         if self.error_state != ErrorState.NONE:
-            return (Mode.IDLE,) * NUM_JOINTS
-        return self.config.modes
+            return np.zeros(NUM_JOINTS, dtype=np.intp)
+        return np.fromiter(self.config.modes, dtype=np.intp, count=NUM_JOINTS)
 
     def tick(self, now: float) -> None:
         """One control period starting at `now`; the sample it produces is due at now + period."""
@@ -423,15 +538,13 @@ class Firmware:
         self.stats.ticks += 1
         self._watchdog(now)
         q, qd = self.measured()
-        modes = self.effective_modes()
-        self._check_limits(q, qd, modes)
-        modes = self.effective_modes()
-        plan = self._plan(q, qd, modes)
+        self._check_limits(q, qd, self.effective_modes())
+        plan = self._plan(q, qd, self.effective_modes())
         substeps = max(1, round(s.drive_rate_hz / s.rate_hz))
         h = s.period_s / substeps
         effort_sum = np.zeros(NUM_JOINTS)
-        for _ in range(substeps):
-            qs, qds = (q, qd) if _ == 0 else self.measured()
+        for k in range(substeps):
+            qs, qds = (q, qd) if k == 0 else self.measured()
             effort = self._drive(plan, qs, qds, h)
             effort_sum += effort
             self.plant.step(effort, h)
@@ -445,7 +558,29 @@ class Firmware:
     def publish(self, now: float) -> None:
         """Make the pending sample the current output once its time has come."""
         if self._pending_time_s <= now + 1e-9:
-            self.output = self._pending
+            self._published = self._pending
+            self._output_cache = None
+
+    @property
+    def output(self) -> RobotOutput:
+        """The published sample as a wire message (built once per sample, not per reply)."""
+        if self._output_cache is None:
+            at_s, q, qd, effort, external, temperature = self._published
+            joints = tuple(
+                JointOutput(
+                    float(q[j]),
+                    float(qd[j]),
+                    float(effort[j]),
+                    float(external[j]),
+                    float(temperature[0, j]),
+                    float(temperature[1, j]),
+                )
+                for j in range(NUM_JOINTS)
+            )
+            self._output_cache = RobotOutput(
+                self.error_state, self.output_id, self.clock_us(at_s), joints
+            )
+        return self._output_cache
 
     def _watchdog(self, now: float) -> None:
         s = self.settings
@@ -460,39 +595,35 @@ class Firmware:
                 f"No robot input for {s.watchdog_timeout_s * 1e3:.0f} ms (watchdog)",
             )
 
-    def _check_limits(self, q: np.ndarray, qd: np.ndarray, modes: tuple[Mode, ...]) -> None:
-        limits = self.config.desc.joint_limits
-        for j, lim in enumerate(limits):
-            if modes[j] == Mode.IDLE:
-                continue  # fw 1.8.1: limit checks are skipped in idle
-            if (
-                not lim.position_min - lim.position_tolerance
-                < q[j]
-                < lim.position_max + lim.position_tolerance
-            ):
-                self.raise_error(
-                    ErrorState.JOINT_LIMIT_EXCEEDED,
+    def _check_limits(self, q: np.ndarray, qd: np.ndarray, modes: np.ndarray) -> None:
+        t = self.tables
+        lo, hi = t.p_lo, t.p_hi
+        outside = (q <= lo) | (q >= hi) | (np.abs(qd) > t.v_limit)
+        outside |= np.abs(self.applied_effort) > t.e_limit
+        outside &= modes != _IDLE  # fw 1.8.1: limit checks are skipped in idle
+        if outside.any():
+            position = (q <= lo) | (q >= hi)
+            velocity = np.abs(qd) > t.v_limit
+            j = int(np.flatnonzero(outside)[0])
+            if position[j]:
+                message = (
                     f"Joint {j} position limit exceeded: expected in range "
-                    f"[{lim.position_min - lim.position_tolerance:f}, "
-                    f"{lim.position_max + lim.position_tolerance:f}], motor reported {q[j]:f}",
+                    f"[{lo[j]:f}, {hi[j]:f}], motor reported {q[j]:f}"
                 )
-            elif abs(qd[j]) > lim.velocity_max + lim.velocity_tolerance:
-                self.raise_error(
-                    ErrorState.JOINT_LIMIT_EXCEEDED,
+            elif velocity[j]:
+                bound = t.vmax[j] + t.vtol[j]
+                message = (
                     f"Joint {j} velocity limit exceeded: expected in range "
-                    f"[{-lim.velocity_max - lim.velocity_tolerance:f}, "
-                    f"{lim.velocity_max + lim.velocity_tolerance:f}], motor reported {qd[j]:f}",
+                    f"[{-bound:f}, {bound:f}], motor reported {qd[j]:f}"
                 )
-            elif abs(self.applied_effort[j]) > lim.effort_max + lim.effort_tolerance:
-                self.raise_error(
-                    ErrorState.JOINT_LIMIT_EXCEEDED,
-                    f"Joint {j} effort limit exceeded: motor reported {self.applied_effort[j]:f}",
+            else:
+                message = (
+                    f"Joint {j} effort limit exceeded: motor reported {self.applied_effort[j]:f}"
                 )
-            if self.error_state != ErrorState.NONE:
-                return
-        hot = np.flatnonzero(self.temperature.max(axis=0) > OVERHEAT_C)
-        if hot.size:
-            j = int(hot[0])
+            self.raise_error(ErrorState.JOINT_LIMIT_EXCEEDED, message)
+            return
+        if self.temperature.max() > OVERHEAT_C:
+            j = int(np.flatnonzero(self.temperature.max(axis=0) > OVERHEAT_C)[0])
             self.raise_error(
                 ErrorState.JOINT_OVERHEATED,
                 f"Joint {j} overheated: rotor {self.temperature[0, j]:.1f} C, "
@@ -504,140 +635,90 @@ class Firmware:
                 ErrorState.JOINT_DISABLED_UNEXPECTEDLY, f"Joint {j} disabled unexpectedly"
             )
 
-    def _plan(
-        self, q: np.ndarray, qd: np.ndarray, modes: tuple[Mode, ...]
-    ) -> dict[str, np.ndarray]:
-        """Per-mode targets, feed-forward and active gains for the drives (one per tick)."""
-        d = self.config.desc
-        n = NUM_JOINTS
-        target = q.copy()
-        v_ff = np.zeros(n)
-        a_ff = np.zeros(n)
-        ext = np.zeros(n)
-        raw = np.zeros(n)
-        use_comp = np.zeros(n, dtype=bool)
-        gains = np.zeros((8, n))  # pos kp, ki, kd, imax, vel kp, ki, kd, imax
-        pos_on = np.ones(n, dtype=bool)
-        vel_on = np.ones(n, dtype=bool)
-        for j in range(n):
-            lim, cmd, mode = d.joint_limits[j], self.latched[j], modes[j]
-            mp = d.motor_parameters[j].for_mode(mode)
-            gains[:, j] = (
-                mp.position.kp,
-                mp.position.ki,
-                mp.position.kd,
-                mp.position.imax,
-                mp.velocity.kp,
-                mp.velocity.ki,
-                mp.velocity.kd,
-                mp.velocity.imax,
-            )
-            inside = lim.position_min < q[j] < lim.position_max and abs(qd[j]) < lim.velocity_max
-            clamped = min(max(q[j], lim.position_min), lim.position_max)
-            if mode == Mode.POSITION:
-                target[j] = min(max(cmd.position, lim.position_min), lim.position_max)
-                v_ff[j] = np.clip(cmd.feedforward_velocity, -lim.velocity_max, lim.velocity_max)
-                a_ff[j] = cmd.feedforward_acceleration
-                use_comp[j] = True
-            elif mode == Mode.VELOCITY:
-                target[j] = clamped
-                v_ff[j] = np.clip(cmd.velocity, -lim.velocity_max, lim.velocity_max)
-                a_ff[j] = cmd.feedforward_acceleration
-                use_comp[j] = True
-                pos_on[j] = not inside
-            elif mode in (Mode.EXTERNAL_EFFORT, Mode.EFFORT):
-                target[j] = clamped
-                effort = float(np.clip(cmd.effort, -lim.effort_max, lim.effort_max))
-                if mode == Mode.EXTERNAL_EFFORT:
-                    ext[j] = effort
-                    use_comp[j] = True
-                else:
-                    raw[j] = effort
-                pos_on[j] = vel_on[j] = not inside
-        tau_id = self.dynamics.inverse_dynamics(q, qd, a_ff)
-        chars = d.joint_characteristics
-        comp = tau_id + friction_compensation(
-            qd,
-            tau_id,
-            np.array([c.friction_constant_term for c in chars]),
-            np.array([c.friction_coulomb_coef for c in chars]),
-            np.array([c.friction_viscous_coef for c in chars]),
-            np.array([c.friction_transition_velocity for c in chars]),
-        )
-        self.compensation = comp
-        corr = np.array([c.effort_correction for c in chars])
-        tau_ff = corr * (np.where(use_comp, comp, 0.0) + ext + raw)
-        gains[0:4] *= pos_on
-        gains[4:8] *= vel_on
-        scale = np.ones(n)
-        if d.end_effector.pitch_circle_radius > 0:
-            scale[GRIPPER] = 1.0 / d.end_effector.pitch_circle_radius
-        return {
-            "target": target,
-            "v_ff": v_ff,
-            "tau_ff": tau_ff,
-            "gains": gains,
-            "corr": corr,
-            "scale": scale,
-            "vmax": np.array([lim.velocity_max for lim in d.joint_limits]),
-            "emax": np.array([lim.effort_max for lim in d.joint_limits]),
-            "overspeed": np.array(
-                [modes[j] in (Mode.EXTERNAL_EFFORT, Mode.EFFORT) for j in range(n)]
-            ),
-        }
+    def _plan(self, q: np.ndarray, qd: np.ndarray, modes: np.ndarray) -> Plan:
+        """Per-mode targets, feed-forward and active gains for the drives (one per tick).
 
-    def _drive(
-        self, p: dict[str, np.ndarray], q: np.ndarray, qd: np.ndarray, h: float
-    ) -> np.ndarray:
+        position: target = clipped command, v_ff and a_ff from the command, model feed-forward.
+        velocity: target = measured (clamped), v_ff = command, a_ff, model feed-forward; the
+        position loop acts only outside the envelope (limits, velocity_max): a soft wall.
+        external_effort: command + model compensation; effort: the raw command; both with
+        every gain zeroed inside the envelope. idle: the idle gains hold the measured pose.
+        """
+        t = self.tables
+        cmd = self._command
+        m = self._masks(modes)
+        is_pos, is_vel = m.position, m.velocity
+        inside = (t.pmin < q) & (q < t.pmax) & (np.abs(qd) < t.vmax)
+        clamped = np.minimum(np.maximum(q, t.pmin), t.pmax)
+        target = np.where(is_pos, np.minimum(np.maximum(cmd[:, 0], t.pmin), t.pmax), clamped)
+        target = np.where(m.idle, q, target)
+        v_cmd = np.where(is_pos, cmd[:, 1], np.where(is_vel, cmd[:, 0], 0.0))
+        v_ff = np.minimum(np.maximum(v_cmd, -t.vmax), t.vmax)
+        a_ff = np.where(is_pos, cmd[:, 2], np.where(is_vel, cmd[:, 1], 0.0))
+        effort_cmd = np.minimum(np.maximum(cmd[:, 0], -t.emax), t.emax)
+        tau_id = self.dynamics.inverse_dynamics(q, qd, a_ff)
+        comp = tau_id + friction_compensation(qd, tau_id, t.c0, t.c1, t.cv, t.vt)
+        self.compensation = comp
+        tau_ff = t.corr * (comp * m.compensated + effort_cmd * m.effort)
+        gains = m.gains.copy()
+        gains[0:4] *= ~(m.wall_position & inside)
+        gains[4:8] *= ~(m.effort & inside)
+        return Plan(target, v_ff, tau_ff, gains, m.effort)
+
+    def _masks(self, modes: np.ndarray) -> ModeMasks:
+        """Per-mode masks and gains; modes change rarely, so they are kept per combination."""
+        key = modes.tobytes()
+        masks = self._mask_cache.get(key)
+        if masks is None:
+            if len(self._mask_cache) > 64:
+                self._mask_cache.clear()
+            masks = ModeMasks.of(modes, self.tables)
+            self._mask_cache[key] = masks
+        return masks
+
+    def _drive(self, p: Plan, q: np.ndarray, qd: np.ndarray, h: float) -> np.ndarray:
         """The motor drives' cascade, in motor units: position P(I) → velocity PI → effort.
 
         The drive integrates `ki × error` once per millisecond (the gains' units are not
         published; this keeps the idle hold and the vendor's imax figures plausible). The
         gripper's drive works on the pinion angle, θ = x / pitch_circle_radius.
         """
-        g, s = p["gains"], p["scale"]
+        t, g = self.tables, p.gains
+        s = t.scale
         per_ms = h * 1e3
-        e_pos = s * (p["target"] - q)
-        self._i_pos = np.clip(self._i_pos + g[1] * e_pos * per_ms, -g[3], g[3])
-        vmax = s * p["vmax"]
-        v_target = np.clip(g[0] * e_pos + self._i_pos + s * p["v_ff"], -vmax, vmax)
-        v_target = np.where(
-            p["overspeed"] & (np.abs(qd) >= p["vmax"]), np.clip(s * qd, -vmax, vmax), v_target
-        )
+        e_pos = s * (p.target - q)
+        self._i_pos = np.minimum(np.maximum(self._i_pos + g[1] * e_pos * per_ms, -g[3]), g[3])
+        vmax = s * t.vmax
+        v_target = g[0] * e_pos + self._i_pos + s * p.v_ff
+        # In the effort modes an overspeeding joint is braked to its velocity limit.
+        v_target = np.where(p.effort_mode & (np.abs(qd) >= t.vmax), s * qd, v_target)
+        v_target = np.minimum(np.maximum(v_target, -vmax), vmax)
         e_vel = v_target - s * qd
-        self._i_vel = np.clip(self._i_vel + g[5] * e_vel * per_ms, -g[7], g[7])
-        motor = g[4] * e_vel + self._i_vel + p["tau_ff"] / s
-        effort = np.clip(motor * s / self.true_correction, -p["emax"], p["emax"])
+        self._i_vel = np.minimum(np.maximum(self._i_vel + g[5] * e_vel * per_ms, -g[7]), g[7])
+        motor = g[4] * e_vel + self._i_vel + p.tau_ff / s
+        effort = np.minimum(np.maximum(motor * s / self.true_correction, -t.emax), t.emax)
         for j in self.faults.free_spin:
             effort[j] = 0.0
         return effort
 
     def _heat(self, dt: float) -> None:
         """First-order rotor and driver temperatures, rising with the square of effort."""
-        emax = np.array([lim.effort_max for lim in self.config.desc.joint_limits])
-        load = (self.applied_effort / emax) ** 2
-        rotor_target = AMBIENT_C + 60.0 * load + self.faults.heat_w * 120.0
-        driver_target = AMBIENT_C + 30.0 * load + self.faults.heat_w * 60.0
-        self.temperature[0] += (rotor_target - self.temperature[0]) * min(1.0, dt / 120.0)
-        self.temperature[1] += (driver_target - self.temperature[1]) * min(1.0, dt / 300.0)
+        rise = 60.0 * self.applied_effort**2 * self.tables.inv_emax_sq + 120.0 * self.faults.heat_w
+        temperature = self.temperature  # rotor row 0 (2 min time constant), driver row 1 (5 min)
+        temperature[0] += (AMBIENT_C + rise - temperature[0]) * min(1.0, dt / 120.0)
+        temperature[1] += (AMBIENT_C + 0.5 * rise - temperature[1]) * min(1.0, dt / 300.0)
 
     def _sample(self, at_s: float) -> None:
         q, qd = self.measured()
-        corr = np.array([c.effort_correction for c in self.config.desc.joint_characteristics])
-        reported = self.applied_effort * self.true_correction / corr
-        external = reported - self.compensation
-        joints = tuple(
-            JointOutput(
-                float(q[j]),
-                float(qd[j]),
-                float(reported[j]),
-                float(external[j]),
-                float(self.temperature[0, j]),
-                float(self.temperature[1, j]),
-            )
-            for j in range(NUM_JOINTS)
+        reported = self.applied_effort * self.true_correction / self.tables.corr
+        self._pending = (
+            at_s,
+            q,
+            qd,
+            reported,
+            reported - self.compensation,
+            self.temperature.copy(),
         )
-        self._pending = RobotOutput(self.error_state, self.output_id, self.clock_us(at_s), joints)
         self._pending_time_s = at_s
 
     def error_information(self) -> str:

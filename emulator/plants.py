@@ -54,6 +54,14 @@ class DoubleIntegratorPlant:
         return np.zeros(NUM_JOINTS)
 
 
+def _as_slice(addresses: list[int]) -> slice | np.ndarray:
+    """Contiguous addresses as a slice: a view, not a fancy-index copy, on the hot path."""
+    first = addresses[0]
+    if addresses == list(range(first, first + len(addresses))):
+        return slice(first, first + len(addresses))
+    return np.array(addresses)
+
+
 class MujocoPlant:
     """The 6-DOF arm and gripper in MuJoCo, with armature, joint friction and a payload.
 
@@ -85,8 +93,8 @@ class MujocoPlant:
         self.model = build_model(description, self.extras)
         self.data = mujoco.MjData(self.model)
         names = (*JOINT_NAMES, FINGER_JOINTS[0])
-        self._qadr = np.array([self.model.joint(n).qposadr[0] for n in names])
-        self._dadr = np.array([self.model.joint(n).dofadr[0] for n in names])
+        self._qadr = _as_slice([self.model.joint(n).qposadr[0] for n in names])
+        self._dadr = _as_slice([self.model.joint(n).dofadr[0] for n in names])
         right = self.model.joint(FINGER_JOINTS[1])
         self._right_q, self._right_d = right.qposadr[0], right.dofadr[0]
 

@@ -93,6 +93,10 @@ def test_foreign_datagrams_are_dropped_while_the_driver_regulates(
     arm = connect(emulator)
     driver = arm.driver
     arm.move_to(POSE)
+    # The move's end is not yet rest (the unmodelled payload): wait until the arm holds still.
+    wait_until(
+        lambda: max(abs(v) for v in driver.get_arm_velocities()) < 1e-3, 3.0, "the arm to settle"
+    )
     held = list(driver.get_arm_positions())
     before = emulator.status()
     batch = [d for group in hostile_datagrams().values() for d in group]
