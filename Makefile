@@ -4,7 +4,19 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench soak clean
+.PHONY: demo test lint bench soak clean driver-venvs
+
+# The vendor driver of older firmware lines, one environment each (a Python environment holds
+# one trossen_arm), for the interop battery against --firmware-version 1.9 / 1.10. x86_64 only.
+ARCH := $(shell uname -m)
+DRIVER_VENVS := $(if $(filter x86_64,$(ARCH)),.venv-driver-1.9/.installed .venv-driver-1.10/.installed)
+
+.venv-driver-%/.installed:
+	$(PYTHON) -m venv .venv-driver-$*
+	.venv-driver-$*/bin/python -m pip install --quiet 'trossen-arm==$(if $(filter 1.9,$*),1.9.3,$*.0)'
+	touch $@
+
+driver-venvs: $(DRIVER_VENVS)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,7 +27,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) -m client.demo
 
-test: $(STAMP)
+test: $(STAMP) $(DRIVER_VENVS)
 	$(PY) -m pytest
 
 lint: $(STAMP)
@@ -27,4 +39,4 @@ bench: $(STAMP)
 	$(PY) -m bench
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) .venv-driver-* .pytest_cache .mypy_cache .ruff_cache

@@ -527,10 +527,14 @@ class Firmware:
             q = q + self.rng.normal(0.0, 1.0, NUM_JOINTS) * self.faults.encoder_noise_std
         return q, self.plant.qd.copy()
 
-    def effective_modes(self) -> np.ndarray:
+    def effective_modes(self) -> tuple[Mode, ...]:
+        """The modes the joints are really in: all idle while an error is latched."""
         if self.error_state != ErrorState.NONE:
-            return np.zeros(NUM_JOINTS, dtype=np.intp)
-        return np.fromiter(self.config.modes, dtype=np.intp, count=NUM_JOINTS)
+            return (Mode.IDLE,) * NUM_JOINTS
+        return self.config.modes
+
+    def _mode_array(self) -> np.ndarray:
+        return np.fromiter(self.effective_modes(), dtype=np.intp, count=NUM_JOINTS)
 
     def tick(self, now: float) -> None:
         """One control period starting at `now`; the sample it produces is due at now + period."""
@@ -538,8 +542,8 @@ class Firmware:
         self.stats.ticks += 1
         self._watchdog(now)
         q, qd = self.measured()
-        self._check_limits(q, qd, self.effective_modes())
-        plan = self._plan(q, qd, self.effective_modes())
+        self._check_limits(q, qd, self._mode_array())
+        plan = self._plan(q, qd, self._mode_array())
         substeps = max(1, round(s.drive_rate_hz / s.rate_hz))
         h = s.period_s / substeps
         effort_sum = np.zeros(NUM_JOINTS)

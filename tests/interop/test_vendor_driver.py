@@ -11,10 +11,13 @@ experiment; everything else polls a condition with a deadline.
 from __future__ import annotations
 
 import importlib.metadata
+import json
 import math
 import struct
+import subprocess
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -410,17 +413,45 @@ def _driver_minor() -> tuple[int, int]:
     return int(major), int(minor)
 
 
-def test_battery_against_firmware_1_10_with_a_1_10_driver(
-    start_emulator: Callable[..., Emulator], connect: Callable[..., Arm]
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("line", ["1.9", "1.10"])
+def test_battery_against_an_older_firmware_with_its_driver(
+    start_emulator: Callable[..., Emulator], line: str
 ) -> None:
-    if _driver_minor() != (1, 10):
-        pytest.skip("trossen_arm 1.10 not installed (one driver per environment)")
-    arm = connect(start_emulator("--firmware-version", "1.10"))
-    check_configuration(arm.driver, standard_wxai_v0(), "1.10.0")
-    arm.move_to(POSE)
-    assert_reached(arm, POSE)
-    check_nan_error(arm, lambda d: d.set_joint_position(0, math.nan, 0.0, False))
-    arm.driver.cleanup()
+    """The same battery with the 1.9 / 1.10 driver, each in its own environment
+    (`make test` builds `.venv-driver-1.9` and `.venv-driver-1.10`), against
+    `--firmware-version 1.9` / `1.10`."""
+    python = REPO / f".venv-driver-{line}" / "bin" / "python"
+    if not python.exists():
+        pytest.skip(f"{python.parent.parent.name} not built (make driver-venvs; x86_64 only)")
+    emu = start_emulator("--firmware-version", line)
+    run = subprocess.run(
+        [str(python), str(Path(__file__).with_name("older_driver_battery.py")), emu.ip],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    print(f"{line}: driver {result['driver']}, controller {result['controller']}")
+    assert result["driver"].startswith(f"v{line}.") or result["driver"].startswith(f"{line}.")
+    assert result["controller"].lstrip("v").startswith(f"{line}.")
+    desc = standard_wxai_v0()
+    for got, lim in zip(result["limits"], desc.joint_limits, strict=True):
+        want = [
+            lim.position_min,
+            lim.position_max,
+            lim.position_tolerance,
+            lim.velocity_max,
+            lim.effort_max,
+        ]
+        assert got == pytest.approx(want, rel=1e-6, abs=1e-6)
+    assert result["position_kp"] == [p.position.position.kp for p in desc.motor_parameters]
+    assert all(abs(e) < tol for e, tol in zip(result["reached"], result["tolerances"], strict=True))
+    assert "Robot input with infinite values received" in result["nan_error"]
+    assert result["after_clear"] == "No error"
 
 
 def test_driver_1_11_refuses_firmware_1_10(start_emulator: Callable[..., Emulator]) -> None:
