@@ -1,9 +1,10 @@
 """A Linux timerfd: the precise periodic wake-up both the emulator and the host loop use.
 
-asyncio's own timers are too coarse for a 2 ms loop (measured here: `asyncio.sleep` pacing is
-late by p50 0.63 ms, p99 1.18 ms); a timerfd armed on absolute CLOCK_MONOTONIC deadlines and
-watched with `loop.add_reader` wakes within about 0.1 ms and reports every overrun. The
-caller passes absolute deadlines; nothing here decides what time it is for a model.
+asyncio's own timers are too coarse for a 2 ms loop: on an idle machine `asyncio.sleep` pacing
+is late by p50 0.63 ms, p99 1.18 ms, a timerfd armed on absolute CLOCK_MONOTONIC deadlines and
+watched with `loop.add_reader` by p50 0.07 ms, p99 0.18 ms; on a loaded VM both tails grow
+(see `bench/`). Either way the timerfd reports every overrun, so a missed tick is counted, not
+hidden. The caller passes absolute deadlines; nothing here decides what time it is for a model.
 """
 
 from __future__ import annotations
