@@ -13,6 +13,7 @@ limits, error states); where the vendor is silent the choice is documented at th
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import astuple, dataclass, field, replace
 from ipaddress import IPv4Address
@@ -147,7 +148,52 @@ class TickStats:
     ticks: int = 0
     inputs: int = 0
     rejected_inputs: int = 0
+    rejected_configurations: int = 0
     errors: int = 0
+
+
+def _floats(value: Any) -> list[float]:
+    """Every float inside a configuration value (dataclasses, tuples, numbers)."""
+    if isinstance(value, float):
+        return [value]
+    if isinstance(value, tuple | list):
+        return [x for item in value for x in _floats(item)]
+    if hasattr(value, "__dataclass_fields__"):
+        return _floats(astuple(value))
+    return []
+
+
+def invalid_value(address: ConfigurationAddress, value: Any) -> str:
+    """Why a configuration value cannot be applied, or '' if it can."""
+    floats = _floats(value)
+    if any(not math.isfinite(x) for x in floats):
+        return "non-finite value"
+    if address == A.JOINT_LIMITS:
+        for j, lim in enumerate(value):
+            if lim.position_min > lim.position_max:
+                return f"joint {j}: position_min above position_max"
+            if (
+                min(
+                    lim.position_tolerance,
+                    lim.velocity_max,
+                    lim.velocity_tolerance,
+                    lim.effort_max,
+                    lim.effort_tolerance,
+                )
+                < 0
+            ):
+                return f"joint {j}: a negative velocity, effort or tolerance"
+    if address == A.JOINT_CHARACTERISTICS:
+        for j, c in enumerate(value):
+            if not 0.2 <= c.effort_correction <= 5.0:  # the vendor's documented range
+                return f"joint {j}: effort_correction {c.effort_correction} outside [0.2, 5]"
+            if c.friction_transition_velocity <= 0:
+                return f"joint {j}: friction_transition_velocity must be positive"
+    if address in (A.LINKS, A.END_EFFECTOR):
+        links = value if address == A.LINKS else (value.palm, value.finger_left, value.finger_right)
+        if any(link.mass < 0 for link in links):
+            return "a negative link mass"
+    return ""
 
 
 @dataclass(frozen=True)
@@ -428,9 +474,24 @@ class Firmware:
         elif address == A.MODES:
             self._set_modes(tuple(value))
         else:
+            problem = invalid_value(address, value)
+            if problem:
+                # The vendor driver validates most values itself; a raw client may not. A value
+                # that would poison the loop (a NaN mass, a negative limit) is refused, logged,
+                # and changes nothing.
+                self.stats.rejected_configurations += 1
+                self.record(f"configuration {address.name.lower()} refused: {problem}")
+                return
+            previous = self.config.description
             self.config.set_value(address, value)
             if address in DESCRIPTION_ADDRESSES:
-                self._description_changed()
+                try:
+                    self._description_changed()
+                except Exception as exc:  # MuJoCo refuses the body: keep the arm as it was
+                    self.config.description = previous
+                    self._description_changed()
+                    self.stats.rejected_configurations += 1
+                    self.record(f"configuration {address.name.lower()} refused: {exc}")
 
     def _description_changed(self) -> None:
         self.dynamics = self._dynamics_factory(self.config.desc)

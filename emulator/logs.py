@@ -51,7 +51,7 @@ class RateLimitedLog:
     clock: Any = time.monotonic
     _windows: dict[str, tuple[float, int, int]] = field(default_factory=dict)
 
-    def _emit(self, level: int, event: str, msg: str, *args: Any) -> None:
+    def _emit(self, level: int, event: str, msg: str, *args: Any, exc_info: bool = False) -> None:
         now = self.clock()
         start, count, suppressed = self._windows.get(event, (now, 0, 0))
         if now - start >= self.window_s:
@@ -65,7 +65,9 @@ class RateLimitedLog:
                 )
             start, count, suppressed = now, 0, 0
         if count < self.burst:
-            self.logger.log(level, msg, *args, extra={"event": event, "arm": self.arm})
+            self.logger.log(
+                level, msg, *args, exc_info=exc_info, extra={"event": event, "arm": self.arm}
+            )
             count += 1
         else:
             suppressed += 1
@@ -76,3 +78,7 @@ class RateLimitedLog:
 
     def warning(self, event: str, msg: str, *args: Any) -> None:
         self._emit(logging.WARNING, event, msg, *args)
+
+    def exception(self, event: str, msg: str, *args: Any) -> None:
+        """An unexpected failure, with its traceback (rate-limited like the rest)."""
+        self._emit(logging.ERROR, event, msg, *args, exc_info=True)
