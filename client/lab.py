@@ -1,4 +1,9 @@
-"""An async client of the emulator's lab control plane (msgpack over TCP)."""
+"""An async client of the emulator's lab control plane (msgpack over TCP).
+
+One connection carries request/reply (matched by `id`) and, after `subscribe`, the stream of
+samples (`joints`, `ticks`, `datagram` records), which land in `events`. Every helper returns
+the reply map; an `ok: false` reply raises `LabError` with the daemon's reason.
+"""
 
 from __future__ import annotations
 
@@ -85,8 +90,42 @@ class LabClient:
             raise LabError(reply.get("error", "lab request failed"))
         return reply
 
-    async def status(self, arm: int | str | None = None) -> dict[str, Any]:
-        return await self.call("status", arm=arm)
+    async def status(
+        self, arm: int | str | None = None, reset_timing: bool = False
+    ) -> dict[str, Any]:
+        """The daemon's and each arm's status; `reset_timing` starts a new timing window."""
+        return await self.call("status", arm=arm, reset_timing=reset_timing or None)
+
+    async def timing_reset(self) -> dict[str, Any]:
+        """End the current timing window: its summary (ticks, missed, lateness percentiles
+        over the same period), and start a new one — so a benchmark can time one phase."""
+        reply = await self.status(reset_timing=True)
+        return reply["timing"]
+
+    async def watchdog(
+        self, action: str, timeout_ms: float = 100.0, arm: int | str | None = None
+    ) -> dict[str, Any]:
+        """What the firmware does after `timeout_ms` without real-time inputs: hold, idle, error."""
+        return await self.call("watchdog", action=action, timeout_ms=timeout_ms, arm=arm)
+
+    async def next_event(self, type_: str | None = None, timeout_s: float = 5.0) -> dict[str, Any]:
+        """The next subscription sample (of `type_`, others are discarded), or TimeoutError."""
+        async with asyncio.timeout(timeout_s):
+            while True:
+                event = await self.events.get()
+                if type_ is None or event.get("type") == type_:
+                    return event
+
+    def drain_events(self, type_: str | None = None) -> list[dict[str, Any]]:
+        """Every sample already received (of `type_`; the others are kept), oldest first."""
+        out: list[dict[str, Any]] = []
+        keep: list[dict[str, Any]] = []
+        while not self.events.empty():
+            event = self.events.get_nowait()
+            (out if type_ is None or event.get("type") == type_ else keep).append(event)
+        for event in keep:
+            self.events.put_nowait(event)
+        return out
 
     async def advance(
         self, dt_s: float, expect_inputs: int | None = None, arm: int | str | None = None

@@ -20,6 +20,7 @@ from protocol.wire import (
     ErrorState,
     HandshakeReply,
     HandshakeRequest,
+    Mode,
     OutputRequest,
     StatusReply,
     UnknownConfigurationAddress,
@@ -115,7 +116,11 @@ class Arm:
             self.log.info("handshake", "driver real-time endpoint %s:%d", *self.endpoint)
             reply = HandshakeReply(fw.error_state, fw.settings.model, fw.settings.firmware)
             return encode_tcp_reply(reply)
-        return encode_tcp_reply(fw.handle_tcp(request, now))
+        try:
+            return encode_tcp_reply(fw.handle_tcp(request, now))
+        except Exception:  # a bug must not end the driver's session; say what it was
+            self.log.exception("tcp_bug", "request %r failed", request)
+            return encode_tcp_reply(StatusReply(fw.error_state))
 
     # --- UDP ------------------------------------------------------------------------------
 
@@ -199,31 +204,69 @@ class Arm:
         self.firmware.reset(now)
 
     def status(self) -> dict[str, Any]:
+        """What the lab's `status` shows of this arm.
+
+        `datagrams` sums both directions: `in` reached the daemon's socket, `out` left it,
+        `dropped` were lost on a link (or discarded in flight by a reset), `delayed` were held
+        back by it, `duplicated` were copied by it, `rejected` are wire-level refusals (from
+        an endpoint other than the handshake's, or undecodable). The firmware's own refusals
+        of decoded inputs (mode mismatch, non-finite values) are `firmware.rejected_inputs`.
+        """
         fw = self.firmware
         q, qd = fw.measured()
+        up, down = self.uplink.counters, self.downlink.counters
+        c = self.counters
+        faults = fw.faults
         return {
             "ip": self.ip,
             "modes": [m.name.lower() for m in fw.config.modes],
+            "effective_modes": [Mode(int(m)).name.lower() for m in fw.effective_modes()],
             "error_state": fw.error_state.name.lower(),
             "error_information": fw.error_information(),
             "endpoint": list(self.endpoint) if self.endpoint else None,
+            "tcp_peer": list(self.tcp_peer) if self.tcp_peer else None,
             "positions": [float(x) for x in q],
             "velocities": [float(x) for x in qd],
             "firmware": asdict(fw.stats),
-            "counters": self.counters.as_dict(),
-            "uplink": {"impairment": self.uplink.spec.to_dict(), **self.uplink.counters.as_dict()},
-            "downlink": {
-                "impairment": self.downlink.spec.to_dict(),
-                **self.downlink.counters.as_dict(),
+            "watchdog": {
+                "action": fw.settings.watchdog_action,
+                "timeout_ms": fw.settings.watchdog_timeout_s * 1e3,
             },
+            "faults": {
+                "free_spin": sorted(faults.free_spin),
+                "stuck": sorted(faults.stuck),
+                "encoder_noise_std": [float(x) for x in faults.encoder_noise_std],
+                "encoder_bias": [float(x) for x in faults.encoder_bias],
+                "overheat_rate": [float(x) for x in faults.heat_w],
+            },
+            "datagrams": {
+                "in": c.udp_received,
+                "out": c.udp_sent,
+                "dropped": up.dropped + down.dropped,
+                "delayed": up.delayed + down.delayed,
+                "duplicated": up.duplicated + down.duplicated,
+                "rejected": c.udp_foreign + c.udp_malformed,
+                "in_flight": self.uplink.pending() + self.downlink.pending(),
+            },
+            "counters": c.as_dict(),
+            "uplink": {"impairment": self.uplink.spec.to_dict(), **up.as_dict()},
+            "downlink": {"impairment": self.downlink.spec.to_dict(), **down.as_dict()},
         }
 
     def ground_truth(self) -> dict[str, Any]:
+        """The plant's true state (no encoder fault, no impairment) and what drove it.
+
+        Positions are the plant's own (motor) coordinates: the position offsets `set_home`
+        writes are not removed, unlike the measured positions on the wire.
+        """
         fw = self.firmware
         return {
             "q": [float(x) for x in fw.plant.q],
             "qd": [float(x) for x in fw.plant.qd],
             "effort": [float(x) for x in fw.applied_effort],
+            "rotor_temperature": [float(x) for x in fw.temperature[0]],
+            "driver_temperature": [float(x) for x in fw.temperature[1]],
+            "modes": [int(m) for m in fw.effective_modes()],
             "error_state": int(fw.error_state),
         }
 

@@ -201,9 +201,16 @@ def add_impairment_flags(
     p.add_argument(
         f"--{prefix}reorder",
         dest=f"{d}reorder",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help=f"allow jitter to reorder datagrams (default: FIFO, like a cable){suffix}",
+        action="store_const",
+        const=True,
+        help=f"allow jitter to reorder datagrams{suffix}",
+    )
+    p.add_argument(
+        f"--{prefix}no-reorder",
+        dest=f"{d}reorder",
+        action="store_const",
+        const=False,
+        help=f"keep the path FIFO, like a cable (the default){suffix}",
     )
 
 
@@ -226,7 +233,8 @@ def impairment_updates(args: argparse.Namespace, prefix: str = "") -> dict[str, 
     if gemodel is not None:
         if not 1 <= len(gemodel) <= 4:
             raise SystemExit(f"--{prefix}loss-gemodel: P [R [1-H [1-K]]], got {len(gemodel)}")
-        p, r, bad, good = [*gemodel, *(100.0, 100.0, 0.0)[len(gemodel) - 1 :]]
+        given: list[float] = [float(x) for x in gemodel]
+        p, r, bad, good = [*given, *(100.0, 100.0, 0.0)[len(given) - 1 :]]
         out.update(
             loss_model="gilbert_elliott",
             ge_p_pct=p,

@@ -9,10 +9,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import hmac
+import itertools
 import logging
 import math
 import socket
-from dataclasses import dataclass, field
+from collections import deque
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -41,15 +44,19 @@ from protocol.wire import FrameDecoder, FrameTooLarge, JointCharacteristic, TcpC
 
 from .arm import Address, Arm, Datagram, make_links
 from .config import ArmConfig, DaemonConfig
-from .firmware import Firmware, FirmwareSettings, UnitInertia
+from .firmware import AMBIENT_C, Firmware, FirmwareSettings, UnitInertia
 from .impairment import Scheduled
 from .logs import RateLimitedLog
-from .plants import DoubleIntegratorPlant, MujocoPlant
+from .plants import NUM_JOINTS, DoubleIntegratorPlant, MujocoPlant
 
 log = logging.getLogger("emulator")
 SLOW_FRAME_S = 10.0
 """A TCP frame that stays incomplete this long is a slow-loris: the connection is closed."""
 BARRIER_TIMEOUT_S = 5.0
+READER_BATCH = 16
+"""Datagrams one socket wake-up handles before the loop serves its timers again: a driver
+that answers every reply at once keeps the socket non-empty, and reading it to empty would
+starve the tick (the reader is level-triggered, so the rest is read on the next pass)."""
 REBOOT_REQUEST = bytes([TcpCommand.REBOOT])
 STICTION_MARGIN = 1.1
 STICTION_FLOOR = (0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.3)
@@ -103,23 +110,115 @@ def build_arm(cfg: ArmConfig, daemon: DaemonConfig, index: int) -> Arm:
     return Arm(cfg.ip, firmware, uplink, downlink, arm_log)
 
 
+SUBSCRIBER_BUFFER = 1 << 20
+"""Bytes a subscriber may leave unread before its samples are dropped (never the loop stalled)."""
+SUBSCRIBER_SNDBUF = 256 << 10
+"""The kernel send buffer of a subscribed connection, fixed (no autotuning to megabytes), so
+what a subscriber that stops reading costs is bounded and its losses start soon."""
+LAB_LINGER_S = 1.0
+"""After a fatal lab stream error: how long the daemon reads and discards the peer's input so
+its error reply is not destroyed by a reset (closing with unread input sends RST)."""
+LAB_DISCARD_LIMIT = 4 << 20
+"""... and how many bytes it discards at most (a flood is bounded)."""
+
+
+class LoopTiming(TickTiming):
+    """`TickTiming` whose counts and percentiles cover the same, resettable window.
+
+    `ticks`/`missed`/`wakeups` count since the last `reset(now)` (or the start); the percentiles
+    come from the last `window` wake-ups, whose own ticks and missed ticks are reported beside
+    them (`window_ticks`, `window_missed`): until the window fills, both views are the same.
+
+    Lateness is that of the last tick a wake-up ran (always under one period: the ones before
+    it count as missed). `stall_ms_*` is how long the oldest tick a wake-up ran had waited,
+    missed ticks included: a loop starved for 100 ms shows 100 ms there, not in `lateness`.
+    """
+
+    def __init__(self, window: int = 60_000, period_s: float = 0.002) -> None:
+        super().__init__(window=window)
+        self.period_s = period_s
+        self.wakeups = 0
+        self.since_s = 0.0
+        self.missed_per_wake: deque[int] = deque()
+
+    def record(self, lateness: float, missed: int) -> None:
+        super().record(lateness, missed)
+        self.wakeups += 1
+        self.missed_per_wake.append(missed)
+        if len(self.missed_per_wake) > self.window:
+            self.missed_per_wake.popleft()
+
+    def reset(self, now: float = 0.0) -> None:
+        super().reset()
+        self.missed_per_wake.clear()
+        self.wakeups = 0
+        self.since_s = now
+
+    def recent(self, wakeups: int) -> tuple[list[float], list[int]]:
+        """Lateness and missed ticks of the last `wakeups` wake-ups (as many as are kept)."""
+        n = min(wakeups, len(self.lateness_s))
+        late = list(itertools.islice(reversed(self.lateness_s), n))
+        missed = list(itertools.islice(reversed(self.missed_per_wake), n))
+        return late[::-1], missed[::-1]
+
+    def summary(self, now: float | None = None) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "ticks": self.ticks,
+            "missed": self.missed,
+            "wakeups": self.wakeups,
+            "since_s": self.since_s,
+            **_lateness_stats(list(self.lateness_s), list(self.missed_per_wake), self.period_s),
+        }
+        out["window_complete"] = out["samples"] == self.wakeups
+        if now is not None:
+            out["elapsed_s"] = now - self.since_s
+        return out
+
+
+def _lateness_stats(lateness_s: list[float], missed: list[int], period_s: float) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "samples": len(lateness_s),
+        "window_ticks": len(missed) + sum(missed),
+        "window_missed": sum(missed),
+    }
+    if lateness_s:
+        ms = np.asarray(lateness_s) * 1e3
+        out.update(
+            lateness_ms_mean=float(ms.mean()),
+            lateness_ms_p50=float(np.percentile(ms, 50)),
+            lateness_ms_p99=float(np.percentile(ms, 99)),
+            lateness_ms_max=float(ms.max()),
+        )
+        stall = ms + np.asarray(missed) * period_s * 1e3
+        out.update(stall_ms_p99=float(np.percentile(stall, 99)), stall_ms_max=float(stall.max()))
+    return out
+
+
 @dataclass
 class Subscription:
+    """One lab connection's stream: `joints` and `ticks` at `rate_hz`, `datagrams` as they
+    happen. Samples a subscriber does not read in time are dropped and counted."""
+
     writer: asyncio.StreamWriter
     rate_hz: float
     topics: tuple[str, ...]
     arm: int | None
     next_s: float = 0.0
     dropped: int = 0
+    wakeups_seen: int = 0
+    anchored: bool = False
 
     def send(self, message: dict[str, Any]) -> None:
         transport = self.writer.transport
         if transport.is_closing():
             return
-        if transport.get_write_buffer_size() > 1 << 20:
+        if transport.get_write_buffer_size() > SUBSCRIBER_BUFFER:
             self.dropped += 1  # a slow subscriber loses samples, never stalls the loop
             return
         self.writer.write(pack(message))
+
+    def wants(self, topic: str, index: int) -> bool:
+        return topic in self.topics and (self.arm is None or self.arm == index)
 
 
 class _UdpEndpoint:
@@ -139,10 +238,10 @@ class _UdpEndpoint:
         self.sock.bind((arm.ip, port))
         self.send_dropped = 0
 
-    def drain(self) -> int:
-        """Handle every datagram already queued; returns how many."""
+    def drain(self, limit: int = 1 << 16) -> int:
+        """Handle the datagrams already queued (at most `limit`); returns how many."""
         count = 0
-        while True:
+        while count < limit:
             try:
                 data, addr = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -171,7 +270,7 @@ class _UdpEndpoint:
 class Daemon:
     config: DaemonConfig
     arms: list[Arm] = field(default_factory=list)
-    timing: TickTiming = field(default_factory=TickTiming)
+    timing: LoopTiming = field(default_factory=LoopTiming)
     virtual_now: float = 0.0
     _tick_index: int = 0
     _udp: dict[str, _UdpEndpoint] = field(default_factory=dict)
@@ -184,12 +283,17 @@ class Daemon:
     _release_timer: TimerFd | None = None
     _t0: float = 0.0
     _stopped: asyncio.Event = field(default_factory=asyncio.Event)
+    _uplink_horizon: list[float] = field(default_factory=list)
+    """Per arm: the latest release time its uplink has scheduled (see `_after_uplink`)."""
     lab_address: tuple[str, int] | None = None
 
     def __post_init__(self) -> None:
         self.arms = [build_arm(a, self.config, i) for i, a in enumerate(self.config.arms)]
+        self._uplink_horizon = [-math.inf] * len(self.arms)
         for i, arm in enumerate(self.arms):
-            arm.on_uplink = lambda entry, i=i: self._datagram_record(i, entry)
+            arm.on_uplink = functools.partial(self._datagram_record, i)
+        self.timing.period_s = self.period_s
+        self.timing.reset(self.now())  # the first timing window starts with the daemon
 
     @property
     def virtual(self) -> bool:
@@ -208,7 +312,7 @@ class Daemon:
         loop = asyncio.get_running_loop()
         for arm in self.arms:
             udp = _UdpEndpoint(self, arm, self.config.udp_port)
-            loop.add_reader(udp.sock.fileno(), udp.drain)
+            loop.add_reader(udp.sock.fileno(), udp.drain, READER_BATCH)
             self._udp[arm.ip] = udp
             server = await asyncio.start_server(
                 functools.partial(self._serve_tcp, arm), arm.ip, self.config.tcp_port
@@ -379,6 +483,7 @@ class Daemon:
                 for payload in payloads:
                     if udp is not None:
                         udp.drain()  # inputs that arrived first are handled first
+                    await self._after_uplink(arm)  # ... even when the uplink delays them
                     writer.write(frame(arm.tcp_payload(payload, self.now())))
                     reboot = reboot or payload == REBOOT_REQUEST
                 await writer.drain()
@@ -397,17 +502,23 @@ class Daemon:
     # --- lab control plane ----------------------------------------------------------------
 
     async def _serve_lab(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        """One lab connection: msgpack requests in, replies (and subscription samples) out.
+
+        A request that parses but cannot be carried out gets an error reply and the connection
+        stays; bytes that are not msgpack, or a message over the size bound, get an error reply
+        and then the connection is closed (a msgpack stream cannot be resynchronised).
+        """
         stream = LabStream()
         try:
             while chunk := await reader.read(65536):
                 try:
-                    messages = list(stream.feed(chunk))
+                    for message in stream.feed(chunk):  # those before a bad byte are answered
+                        writer.write(pack(await self.lab_request(message, writer)))
                 except ProtocolError as exc:
                     writer.write(pack(error_reply(str(exc))))
                     await writer.drain()
-                    break  # the stream cannot be resynchronised after bad msgpack
-                for message in messages:
-                    writer.write(pack(await self.lab_request(message, writer)))
+                    await _linger(reader, writer)
+                    break
                 await writer.drain()
         except (ConnectionError, OSError):
             pass
@@ -425,16 +536,23 @@ class Daemon:
         for i, arm in enumerate(self.arms):
             if arm.ip == selector:
                 return i
-        raise ProtocolError(f"arm: no arm at {selector!r}")
+        raise ProtocolError(
+            f"arm: no arm at {selector!r}; served: {', '.join(a.ip for a in self.arms)}"
+        )
+
+    def _token_ok(self, message: Any) -> bool:
+        expected = self.config.lab_token
+        if expected is None:
+            return True
+        token = message.get("token") if isinstance(message, dict) else None
+        return isinstance(token, str) and hmac.compare_digest(token.encode(), expected.encode())
 
     async def lab_request(
         self, message: Any, writer: asyncio.StreamWriter | None = None
     ) -> dict[str, Any]:
         """Answer one lab message; no exception escapes (the reply says what went wrong)."""
         request_id = message.get("id") if isinstance(message, dict) else None
-        if self.config.lab_token is not None and (
-            not isinstance(message, dict) or message.get("token") != self.config.lab_token
-        ):
+        if not self._token_ok(message):
             return error_reply("token: missing or wrong lab token", request_id)
         try:
             request = parse_request(message)
@@ -445,28 +563,55 @@ class Daemon:
             log.exception("lab request failed", extra={"event": "lab_bug"})
             return error_reply(f"internal error: {type(exc).__name__}: {exc}", request_id)
 
+    def arm_status(self, index: int) -> dict[str, Any]:
+        """One arm's status, with what only the shell knows (its socket's send failures)."""
+        arm = self.arms[index]
+        status = arm.status()
+        udp = self._udp.get(arm.ip)
+        status["index"] = index
+        status["datagrams"]["send_failed"] = udp.send_dropped if udp is not None else 0
+        return status
+
     async def _dispatch(self, request: Any, writer: asyncio.StreamWriter | None) -> dict[str, Any]:
         if isinstance(request, StatusRequest):
-            arms = self.arms if request.arm is None else [self.arms[self._arm_index(request.arm)]]
+            indexes = (
+                range(len(self.arms)) if request.arm is None else [self._arm_index(request.arm)]
+            )
+            now = self.now()
+            timing = self.timing.summary(now)
+            if request.reset_timing:
+                self.timing.reset(now)
             return {
                 "clock": self.config.clock,
-                "now_s": self.now(),
+                "now_s": now,
                 "rate_hz": self.config.rate_hz,
                 "firmware": str(self.config.firmware),
-                "timing": self.timing.summary(),
-                "arms": [a.status() for a in arms],
+                "timing": timing,
+                "timing_reset": request.reset_timing,
+                "subscriptions": [
+                    {
+                        "topics": list(sub.topics),
+                        "rate_hz": sub.rate_hz,
+                        "arm": sub.arm,
+                        "dropped": sub.dropped,
+                    }
+                    for sub in self._subscriptions
+                ],
+                "arms": [self.arm_status(i) for i in indexes],
             }
         arm = self.arms[self._arm_index(getattr(request, "arm", None))]
         if isinstance(request, GetImpairmentRequest):
-            return {"uplink": arm.uplink.spec.to_dict(), "downlink": arm.downlink.spec.to_dict()}
+            return _impairments(arm)
         if isinstance(request, SetImpairmentRequest):
             arm.set_impairment(request.spec, request.direction)
             arm.log.info(
                 "impairment", "%s impairment now %s", request.direction, request.spec.to_dict()
             )
-            return {"uplink": arm.uplink.spec.to_dict(), "downlink": arm.downlink.spec.to_dict()}
+            return _impairments(arm)
         if isinstance(request, ResetRequest):
             arm.reset(self.now())
+            self._uplink_horizon[self.arms.index(arm)] = -math.inf  # nothing is in flight
+            arm.log.info("reset", "the arm was reset (faults cleared, firmware rebooted)")
             return {}
         if isinstance(request, AdvanceRequest):
             return await self._advance(request, arm)
@@ -475,25 +620,36 @@ class Daemon:
             if not isinstance(plant, MujocoPlant):
                 raise ProtocolError("payload: the double-integrator plant has no payload")
             plant.rebuild(arm.firmware.config.desc, _with_payload(plant.extras, request.kg))
+            arm.log.info("payload", "payload now %.3f kg", request.kg)
             return {"payload_kg": request.kg}
         if isinstance(request, FaultRequest):
             return _apply_fault(arm, request)
         if isinstance(request, WatchdogRequest):
             fw = arm.firmware
-            fw.settings = fw.settings.__class__(
-                **{
-                    **fw.settings.__dict__,
-                    "watchdog_action": request.action,
-                    "watchdog_timeout_s": request.timeout_ms / 1e3,
-                }
+            fw.settings = replace(
+                fw.settings,
+                watchdog_action=request.action,
+                watchdog_timeout_s=request.timeout_ms / 1e3,
             )
+            arm.log.info("watchdog", "watchdog %s after %g ms", request.action, request.timeout_ms)
             return {"watchdog": request.action, "timeout_ms": request.timeout_ms}
         if isinstance(request, SubscribeRequest):
             if writer is None:
                 raise ProtocolError("subscribe: needs a connection to stream on")
             index = None if request.arm is None else self._arm_index(request.arm)
+            sock = writer.get_extra_info("socket")
+            if sock is not None:
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SUBSCRIBER_SNDBUF)
             self._subscriptions.append(
-                Subscription(writer, request.rate_hz, request.topics, index, self.now())
+                Subscription(
+                    writer,
+                    request.rate_hz,
+                    request.topics,
+                    index,
+                    self.now(),
+                    wakeups_seen=self.timing.wakeups,
+                )
             )
             return {"subscribed": list(request.topics), "rate_hz": request.rate_hz}
         raise ProtocolError(f"unhandled request {request!r}")  # pragma: no cover
@@ -520,77 +676,188 @@ class Daemon:
     # --- ground truth stream --------------------------------------------------------------
 
     def _stream(self, t: float) -> None:
+        """After each tick: the samples of every subscription whose period has come."""
+        timing = self.timing
         for sub in self._subscriptions:
-            if "joints" not in sub.topics or t + 1e-9 < sub.next_s:
+            if t + 1e-9 < sub.next_s:
                 continue
-            sub.next_s = max(sub.next_s + 1.0 / sub.rate_hz, t)
+            # The first sample anchors the schedule; then the rate holds on average.
+            sub.next_s = (
+                max(sub.next_s + 1.0 / sub.rate_hz, t) if sub.anchored else t + 1.0 / sub.rate_hz
+            )
+            sub.anchored = True
+            if "ticks" in sub.topics:
+                new = timing.wakeups - sub.wakeups_seen
+                new = timing.wakeups if new < 0 else new  # the timing was reset meanwhile
+                sub.wakeups_seen = timing.wakeups
+                stats = _lateness_stats(*timing.recent(new), timing.period_s)
+                sub.send(
+                    {
+                        "type": "ticks",
+                        "t": t,
+                        "wakeups": stats.pop("samples"),
+                        "ticks": stats.pop("window_ticks"),
+                        "missed": stats.pop("window_missed"),
+                        **stats,
+                        "dropped": sub.dropped,
+                    }
+                )
+            if "joints" not in sub.topics:
+                continue
+            lateness = timing.lateness_s[-1] if timing.lateness_s else 0.0
             for i, arm in enumerate(self.arms):
-                if sub.arm is None or sub.arm == i:
+                if sub.wants("joints", i):
                     sub.send(
                         {
                             "type": "joints",
                             "arm": i,
                             "t": t,
-                            "lateness_s": self.timing.lateness_s[-1]
-                            if self.timing.lateness_s
-                            else 0.0,
+                            "lateness_s": lateness,
+                            "dropped": sub.dropped,
                             **arm.ground_truth(),
                         }
                     )
 
+    async def _after_uplink(self, arm: Arm) -> None:
+        """Realtime: hold a configuration request until every real-time datagram that reached
+        the arm before it has left the uplink, so an impaired uplink cannot let a mode change
+        overtake the inputs the driver sent before it (on a real delayed network the TCP
+        segment would wait behind them). The TCP channel itself is not impaired.
+
+        The virtual clock does not wait: time passes only on `advance`, so waiting here would
+        deadlock a lockstep client; there, inputs still in flight meet the new configuration.
+        """
+        target = self._uplink_horizon[self.arms.index(arm)]
+        if self.virtual or target <= monotonic():
+            return
+        await asyncio.sleep(max(0.0, target - monotonic()))
+        while monotonic() < target:  # asyncio may wake a little early
+            await asyncio.sleep(0)
+        self.send(arm, arm.process(monotonic()))
+
     def _datagram_record(self, index: int, entry: Scheduled[Datagram]) -> None:
-        for sub in self._subscriptions:
-            if "datagrams" in sub.topics and (sub.arm is None or sub.arm == index):
-                sub.send(
-                    {
-                        "type": "datagram",
-                        "arm": index,
-                        "direction": "uplink",
-                        "sent_s": entry.sent_s,
-                        "release_s": entry.release_s,
-                        "duplicate": entry.duplicate,
-                    }
-                )
+        """One uplink datagram's schedule, as the link drew it (before it reaches firmware).
+
+        `seq` is the datagram's number on entering the link (1, 2, …; a duplicate repeats
+        it), so a lost datagram is a gap in `seq`: loss is countable from the stream alone.
+        """
+        if entry.release_s > self._uplink_horizon[index]:
+            self._uplink_horizon[index] = entry.release_s
+        if not self._subscriptions:
+            return  # the per-datagram fast path
+        subs = [s for s in self._subscriptions if s.wants("datagrams", index)]
+        if not subs:
+            return
+        record = {
+            "type": "datagram",
+            "arm": index,
+            "direction": "uplink",
+            "seq": self.arms[index].uplink.counters.submitted,
+            "sent_s": entry.sent_s,
+            "release_s": entry.release_s,
+            "delay_s": entry.release_s - entry.sent_s,
+            "duplicate": entry.duplicate,
+        }
+        for sub in subs:
+            sub.send(record)
 
     async def wait_stopped(self) -> None:
         await self._stopped.wait()
+
+
+async def _linger(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    """Half-close, then read and discard (bounded in time and bytes) until the peer closes."""
+    with contextlib.suppress(OSError, RuntimeError):
+        if writer.can_write_eof():
+            writer.write_eof()
+    discarded = 0
+    with contextlib.suppress(TimeoutError, ConnectionError, OSError):
+        async with asyncio.timeout(LAB_LINGER_S):
+            while discarded < LAB_DISCARD_LIMIT and (chunk := await reader.read(65536)):
+                discarded += len(chunk)
+
+
+def _impairments(arm: Arm) -> dict[str, Any]:
+    return {"uplink": arm.uplink.spec.to_dict(), "downlink": arm.downlink.spec.to_dict()}
 
 
 def _with_payload(extras: PlantExtras, kg: float) -> PlantExtras:
     return PlantExtras(**{**extras.__dict__, "payload_kg": kg})
 
 
+FAULT_PARAMS: dict[str, dict[str, tuple[float, float, float]]] = {
+    "free_spin": {},
+    "stuck": {},
+    "overheat": {"rate": (1.0, 0.0, 1000.0)},
+    "encoder_noise": {"std": (0.001, 0.0, 10.0)},
+    "encoder_bias": {"bias": (0.01, -10.0, 10.0)},
+}
+"""Per fault kind, its parameters when injected: (default, min, max).
+
+overheat `rate`: the initial climb of the rotor temperature in °C/s (towards ambient + 120 ×
+rate, time constant 120 s); encoder_noise `std` and encoder_bias `bias` in rad (m for the
+gripper), added to the measured position the firmware controls on and reports.
+"""
+CLEAR_PARAMS = {"cool": (0.0, 0.0, 1.0)}
+"""Clearing overheat with `cool: 1` also returns the joint's temperatures to ambient (a motor
+left to cool); otherwise it cools on its own time constants (minutes)."""
+
+
+def _fault_params(request: FaultRequest, kind: str) -> dict[str, float]:
+    allowed = FAULT_PARAMS[kind] if request.action == "inject" else CLEAR_PARAMS
+    unknown = set(request.params) - set(allowed)
+    if unknown and request.kind != "all":
+        raise ProtocolError(
+            f"fault {request.action} {kind}: unknown params {sorted(unknown)}; "
+            f"known: {sorted(allowed) or 'none'}"
+        )
+    out = {}
+    for name, (default, lo, hi) in allowed.items():
+        value = request.params.get(name, default)
+        if not lo <= value <= hi:
+            raise ProtocolError(f"fault {kind}: {name} {value!r} is outside [{lo}, {hi}]")
+        out[name] = value
+    return out
+
+
 def _apply_fault(arm: Arm, request: FaultRequest) -> dict[str, Any]:
-    faults = arm.firmware.faults
+    """Inject or clear a fault; the reply (and `status`) shows every fault in force.
+
+    Only the fault's physics changes here: the error state it makes the firmware latch
+    (joint_disabled_unexpectedly for free_spin, joint_overheated once hot) stays until the
+    driver clears it, as on the real controller.
+    """
+    fw = arm.firmware
+    faults = fw.faults
     joint = request.joint
-    if request.kind != "all" and joint is None:
+    if request.action == "inject" and joint is None:
         raise ProtocolError(f"fault {request.kind}: needs a joint")
-    if joint is not None and joint >= 7:
-        raise ProtocolError(f"fault: joint {joint} but the arm has 7")
-    kinds = (
-        ("free_spin", "overheat", "encoder_noise", "encoder_bias", "stuck")
-        if request.kind == "all"
-        else (request.kind,)
-    )
+    if joint is not None and joint >= NUM_JOINTS:
+        raise ProtocolError(f"fault: joint {joint} but the arm has {NUM_JOINTS}")
+    kinds = tuple(FAULT_PARAMS) if request.kind == "all" else (request.kind,)
     inject = request.action == "inject"
+    joints = range(NUM_JOINTS) if joint is None else [joint]
     for kind in kinds:
-        joints = range(7) if joint is None else [joint]
+        params = _fault_params(request, kind)
         for j in joints:
             if kind == "free_spin":
                 (faults.free_spin.add if inject else faults.free_spin.discard)(j)
             elif kind == "stuck":
                 (faults.stuck.add if inject else faults.stuck.discard)(j)
             elif kind == "overheat":
-                faults.heat_w[j] = request.params.get("rate", 1.0) if inject else 0.0
+                faults.heat_w[j] = params["rate"] if inject else 0.0
+                if not inject and params["cool"]:
+                    fw.temperature[:, j] = AMBIENT_C
             elif kind == "encoder_noise":
-                faults.encoder_noise_std[j] = request.params.get("std", 0.001) if inject else 0.0
+                faults.encoder_noise_std[j] = params["std"] if inject else 0.0
             elif kind == "encoder_bias":
-                faults.encoder_bias[j] = request.params.get("bias", 0.01) if inject else 0.0
-    arm.log.info("fault", "%s %s on joint %s", request.action, request.kind, joint)
-    return {
-        "free_spin": sorted(faults.free_spin),
-        "stuck": sorted(faults.stuck),
-        "encoder_noise_std": faults.encoder_noise_std.tolist(),
-        "encoder_bias": faults.encoder_bias.tolist(),
-        "heat": faults.heat_w.tolist(),
-    }
+                faults.encoder_bias[j] = params["bias"] if inject else 0.0
+    arm.log.info(
+        "fault",
+        "%s %s on %s %s",
+        request.action,
+        request.kind,
+        "every joint" if joint is None else f"joint {joint}",
+        request.params or "",
+    )
+    return {"faults": arm.status()["faults"]}

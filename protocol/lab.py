@@ -28,6 +28,10 @@ DIRECTIONS = ("uplink", "downlink", "both")
 FAULT_KINDS = ("free_spin", "overheat", "encoder_noise", "encoder_bias", "stuck")
 WATCHDOG_ACTIONS = ("hold", "idle", "error")
 TOPICS = ("joints", "datagrams", "ticks")
+"""Subscription topics: `joints` (ground truth per arm: true state before encoder faults and
+impairment, applied efforts, tick lateness), `datagrams` (one record per uplink datagram: its
+sequence number, sent and release times; a lost datagram leaves a gap in `seq`), `ticks` (the
+loop's timing over each interval: ticks, missed, lateness percentiles)."""
 
 
 class LabError(ProtocolError):
@@ -123,7 +127,11 @@ class ImpairmentSpec:
 
 @dataclass(frozen=True)
 class StatusRequest:
+    """`reset_timing` starts a new timing window after reading the old one, so a benchmark
+    measures one phase: the reply's timing covers exactly the time since the last reset."""
+
     arm: int | str | None = None
+    reset_timing: bool = False
 
 
 @dataclass(frozen=True)
@@ -233,7 +241,10 @@ def parse_request(obj: Any) -> LabRequest:
     try:
         arm = _arm(obj)
         if op == "status":
-            return StatusRequest(arm)
+            reset_timing = obj.get("reset_timing", False)
+            if not isinstance(reset_timing, bool):
+                raise InvalidField(f"reset_timing: expected true or false, got {reset_timing!r}")
+            return StatusRequest(arm, reset_timing)
         if op == "get_impairment":
             return GetImpairmentRequest(arm)
         if op == "set_impairment":

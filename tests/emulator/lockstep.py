@@ -1,0 +1,187 @@
+"""A raw real-time client in lockstep with a virtual-clock daemon, for the lab and fault tests.
+
+`client.driver.ArmDriver` does the handshake and sends datagrams over the real UDP socket; the
+lab's `advance(dt, expect_inputs=sent)` makes the daemon take every datagram sent so far, then
+run the clock forward. After it, every reply the daemon released is already in the driver's
+socket, so `drain()` sees it: the order of events is deterministic, nothing sleeps.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import itertools
+import os
+import socket
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import numpy as np
+
+from client.driver import ArmDriver, Reception
+from client.lab import LabClient
+from emulator.config import load
+from emulator.server import Daemon
+from protocol.wire import JointInput, Mode, RobotInput, RobotOutput
+
+NUM_JOINTS = 7
+T = TypeVar("T")
+ATTEMPTS = 5
+
+
+def ports_free(ip: str) -> bool:
+    """Can a controller bind (ip, 50001/tcp) and (ip, 50000/udp)? (Other test runs on this
+    machine may hold an address the shared counter hands out.)"""
+    tcp = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tcp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        tcp.bind((ip, 50001))
+        udp.bind((ip, 50000))
+    except OSError:
+        return False
+    finally:
+        tcp.close()
+        udp.close()
+    return True
+
+
+_candidates = itertools.count(os.getpid() % 5000)
+"""Addresses 127.0.200.2 onwards, offset by the pid so parallel test runs start apart (the
+shared conftest hands out 127.0.100+.x, the interop harness 127.0.0.21–250)."""
+
+
+def free_loopback() -> str:
+    for _ in range(500):
+        n = next(_candidates) % 10_000
+        ip = f"127.0.{200 + n // 250}.{n % 250 + 2}"
+        if ports_free(ip):
+            return ip
+    raise RuntimeError("no free loopback address for an emulated arm")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def address(d: Daemon) -> tuple[str, int]:
+    """The daemon's lab address (set once started)."""
+    assert d.lab_address is not None
+    return (str(d.lab_address[0]), int(d.lab_address[1]))
+
+
+@asynccontextmanager
+async def daemon(*args: str, arms: int = 1) -> AsyncIterator[Daemon]:
+    """An in-process daemon on `arms` free loopback addresses (retried if one is taken
+    between the probe and the bind); `daemon.arms[i].ip` says which."""
+    for attempt in range(ATTEMPTS):
+        argv = ["--lab-port", str(free_port()), *args]
+        for _ in range(arms):
+            argv += ["--arm-ip", free_loopback()]
+        d = Daemon(load(argv))
+        try:
+            await d.start()
+        except OSError as exc:
+            await d.stop()
+            if exc.errno == errno.EADDRINUSE and attempt < ATTEMPTS - 1:
+                continue
+            raise
+        try:
+            yield d
+        finally:
+            await d.stop()
+        return
+
+
+def efforts(values: dict[int, float], mode: Mode = Mode.EFFORT) -> RobotInput:
+    """An effort-mode input: `values` per joint, 0 elsewhere."""
+    external = mode == Mode.EXTERNAL_EFFORT
+    return RobotInput(
+        tuple(JointInput.effort_command(values.get(j, 0.0), external) for j in range(NUM_JOINTS))
+    )
+
+
+def idle() -> RobotInput:
+    return RobotInput(tuple(JointInput.idle() for _ in range(NUM_JOINTS)))
+
+
+def positions(output: RobotOutput) -> np.ndarray:
+    return np.array([j.position for j in output.joints])
+
+
+def rotor_temperatures(output: RobotOutput) -> np.ndarray:
+    return np.array([j.rotor_temperature for j in output.joints])
+
+
+@dataclass
+class Lockstep:
+    driver: ArmDriver
+    lab: LabClient
+    arm: int | str | None = None
+    received: list[Reception] = field(default_factory=list)
+
+    async def sync(self) -> list[Reception]:
+        """Let the daemon take every datagram sent so far (no time passes); new outputs."""
+        await self.lab.advance(0.0, expect_inputs=self.driver.stats.sent, arm=self.arm)
+        return self._collect()
+
+    async def step(self, command: RobotInput | None, dt_s: float) -> list[Reception]:
+        """Send `command` (None: ask for the output only), then advance `dt_s`."""
+        if command is None:
+            self.driver.poll()
+        else:
+            self.driver.send(command)
+        await self.lab.advance(dt_s, expect_inputs=self.driver.stats.sent, arm=self.arm)
+        return self._collect()
+
+    async def run(
+        self, command: RobotInput | None, seconds: float, period_s: float = 0.01
+    ) -> list[Reception]:
+        """`command` every `period_s` for `seconds` of virtual time; every output received."""
+        out: list[Reception] = []
+        for _ in range(round(seconds / period_s)):
+            out += await self.step(command, period_s)
+        return out
+
+    async def output(self, command: RobotInput | None = None) -> RobotOutput:
+        """The controller's current output (one exchange, no time passes)."""
+        if command is None:
+            self.driver.poll()
+        else:
+            self.driver.send(command)
+        got = await self.sync()
+        assert got, "no reply within the exchange (is the downlink delayed?)"
+        return got[-1].output
+
+    def _collect(self) -> list[Reception]:
+        got = self.driver.drain()
+        self.received += got
+        return got
+
+
+async def poll_until(
+    condition: Callable[[], Awaitable[T | None]], timeout_s: float, what: str
+) -> T:
+    """Await `condition` until it returns something other than None (a deadline, no fixed
+    sleep: the loop gets a millisecond between tries to run the daemon)."""
+    deadline = asyncio.get_running_loop().time() + timeout_s
+    while (value := await condition()) is None:
+        if asyncio.get_running_loop().time() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        await asyncio.sleep(0.001)
+    return value
+
+
+async def truth(lab: LabClient, arm: int = 0) -> dict[str, Any]:
+    """The arm's ground truth now: one `joints` sample from a fresh subscription."""
+    sub = await LabClient(lab.host, lab.port, lab.token).connect()
+    try:
+        await sub.subscribe(1000.0, ["joints"], arm=arm)
+        await lab.advance(0.002)  # the next tick publishes a sample
+        return await sub.next_event("joints")
+    finally:
+        await sub.close()
