@@ -28,7 +28,6 @@ from protocol.wire import (
     UnknownUdpCommand,
     decode_tcp_request,
     decode_udp_request,
-    encode_robot_output,
     encode_tcp_reply,
 )
 
@@ -149,7 +148,7 @@ class Arm:
                 )
                 continue
             output = self._answer(data, entry.release_s)
-            self.downlink.submit((encode_robot_output(output), source), entry.release_s)
+            self.downlink.submit((self.firmware.encode(output), source), entry.release_s)
         out = [entry.packet for entry in self.downlink.due(now)]
         self.counters.udp_sent += len(out)
         return out

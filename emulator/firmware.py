@@ -45,6 +45,8 @@ from protocol.wire import (
     TcpReply,
     TcpRequest,
     UpdateDefaultEepromRequest,
+    encode_joint_outputs,
+    encode_output_header,
 )
 
 from .plants import NUM_JOINTS, Plant
@@ -389,6 +391,7 @@ class Firmware:
         self._sample(now)
         self._published = self._pending
         self._output_cache: RobotOutput | None = None
+        self._joints_encoded: tuple[tuple[JointOutput, ...] | None, bytes] = (None, b"")
 
     def reset(self, now: float) -> None:
         """The lab's reset: power-cycle with the arm back at rest (EEPROM kept)."""
@@ -554,6 +557,13 @@ class Firmware:
         self.output_id = (self.output_id + 1) & 0xFFFFFFFF
         return replace(self.output, error_state=self.error_state, output_id=self.output_id)
 
+    def encode(self, output: RobotOutput) -> bytes:
+        """The datagram of a reply; the joints' 168 bytes are packed once per sample."""
+        if output.joints is not self._joints_encoded[0]:
+            self._joints_encoded = (output.joints, encode_joint_outputs(output.joints))
+        header = encode_output_header(output.error_state, output.output_id, output.timestamp_us)
+        return header + self._joints_encoded[1]
+
     def _latch(self, request: RobotInput) -> None:
         if self.error_state != ErrorState.NONE:
             return  # every joint is idle until the driver clears the error
@@ -608,14 +618,15 @@ class Firmware:
         substeps = max(1, round(s.drive_rate_hz / s.rate_hz))
         h = s.period_s / substeps
         effort_sum = np.zeros(NUM_JOINTS)
+        stuck = sorted(self.faults.stuck)
         for k in range(substeps):
             qs, qds = (q, qd) if k == 0 else self.measured()
             effort = self._drive(plan, qs, qds, h)
             effort_sum += effort
+            held = self.plant.q[stuck].copy() if stuck else None
             self.plant.step(effort, h)
-            for j in self.faults.stuck:
-                self.plant.q[j] -= self.plant.qd[j] * h
-                self.plant.qd[j] = 0.0
+            if held is not None:  # a seized joint does not move, whatever the torque
+                self.plant.pin(stuck, held)
         self.applied_effort = effort_sum / substeps
         self._heat(s.period_s)
         self._sample(now + s.period_s)

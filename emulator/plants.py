@@ -30,6 +30,9 @@ class Plant(Protocol):
     def gravity_truth(self) -> np.ndarray:
         """The true gravity torques at the current pose (ground truth for the lab channel)."""
 
+    def pin(self, joints: list[int], q: np.ndarray) -> None:
+        """Hold `joints` at `q` with zero velocity (a seized joint)."""
+
 
 class DoubleIntegratorPlant:
     """Each joint a unit inertia: effort is acceleration (rad/s²), integrated exactly (ZOH).
@@ -53,6 +56,10 @@ class DoubleIntegratorPlant:
     def gravity_truth(self) -> np.ndarray:
         return np.zeros(NUM_JOINTS)
 
+    def pin(self, joints: list[int], q: np.ndarray) -> None:
+        self.q[joints] = q
+        self.qd[joints] = 0.0
+
 
 def _as_slice(addresses: list[int]) -> slice | np.ndarray:
     """Contiguous addresses as a slice: a view, not a fancy-index copy, on the hot path."""
@@ -60,6 +67,12 @@ def _as_slice(addresses: list[int]) -> slice | np.ndarray:
     if addresses == list(range(first, first + len(addresses))):
         return slice(first, first + len(addresses))
     return np.array(addresses)
+
+
+def _address(addresses: slice | np.ndarray, j: int) -> int:
+    if isinstance(addresses, slice):
+        return int(addresses.start) + j
+    return int(addresses[j])
 
 
 class MujocoPlant:
@@ -134,6 +147,16 @@ class MujocoPlant:
         steps = max(1, round(dt / self.model.opt.timestep))
         for _ in range(steps):
             self._mujoco.mj_step(self.model, d)
+        self._read()
+
+    def pin(self, joints: list[int], q: np.ndarray) -> None:
+        qpos, qvel = self.data.qpos, self.data.qvel
+        for j, value in zip(joints, q, strict=True):
+            qpos[_address(self._qadr, j)] = value
+            qvel[_address(self._dadr, j)] = 0.0
+            if j == 6:  # the right finger mirrors the left
+                qpos[self._right_q] = value
+                qvel[self._right_d] = 0.0
         self._read()
 
     def gravity_truth(self) -> np.ndarray:

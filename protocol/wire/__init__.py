@@ -41,6 +41,8 @@ from .realtime import (
     UnknownUdpCommand,
     decode_robot_output,
     decode_udp_request,
+    encode_joint_outputs,
+    encode_output_header,
     encode_robot_output,
     encode_udp_request,
     robot_input_size,

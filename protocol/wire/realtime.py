@@ -189,6 +189,26 @@ def _encode_joint(joint: JointInput) -> bytes:
     return _JOINT_INPUT.pack(joint.mode, joint.padding, *joint.values)
 
 
+def encode_output_header(error_state: ErrorState, output_id: int, timestamp_us: int) -> bytes:
+    """The 17-byte head of a robot output; with `encode_joint_outputs` a reply can reuse the
+    joints' bytes of one sample for every datagram it answers."""
+    return _HEADER.pack(error_state, output_id, timestamp_us)
+
+
+def encode_joint_outputs(joints: tuple[JointOutput, ...]) -> bytes:
+    return b"".join(
+        _JOINT_OUTPUT.pack(
+            j.position,
+            j.velocity,
+            j.effort,
+            j.external_effort,
+            j.rotor_temperature,
+            j.driver_temperature,
+        )
+        for j in joints
+    )
+
+
 def encode_robot_output(output: RobotOutput) -> bytes:
     return _HEADER.pack(output.error_state, output.output_id, output.timestamp_us) + b"".join(
         _JOINT_OUTPUT.pack(

@@ -180,10 +180,9 @@ async def test_stuck_joint_does_not_move_under_effort() -> None:
             await step.driver.close()
     q = positions(stuck)
     assert q[0] == pytest.approx(0.5 * 0.5**2, rel=0.05), "joint 0: q = t²/2 under unit effort"
-    # Stuck: zero velocity, and the position held (within a creep of −a·h²/2 per 1 ms
-    # substep that firmware.tick's correction `q -= qd_after·h` leaves: 0.25 mrad here).
+    # Stuck: zero velocity, and the position held exactly (the joint is pinned each substep).
     assert stuck.joints[3].velocity == 0.0 and gt["qd"][3] == 0.0
-    assert abs(q[3]) < 1e-3 and abs(gt["q"][3]) < 1e-3
+    assert q[3] == 0.0 and gt["q"][3] == 0.0
     assert stuck.error_state == ErrorState.NONE
     assert positions(freed)[3] == pytest.approx(0.5 * 0.5**2, rel=0.05), "moves once freed"
 
