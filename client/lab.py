@@ -159,6 +159,18 @@ class LabClient:
     async def payload(self, kg: float, arm: int | str | None = None) -> dict[str, Any]:
         return await self.call("payload", kg=kg, arm=arm)
 
+    async def disturbance(
+        self,
+        efforts: list[float] | None = None,
+        joint: int | None = None,
+        effort: float = 0.0,
+        arm: int | str | None = None,
+    ) -> dict[str, Any]:
+        """An external effort on the physics (7 values, or one joint), held until changed."""
+        if efforts is not None:
+            return await self.call("disturbance", efforts=list(efforts), arm=arm)
+        return await self.call("disturbance", joint=joint, effort=effort, arm=arm)
+
     async def reset(self, arm: int | str | None = None) -> dict[str, Any]:
         return await self.call("reset", arm=arm)
 

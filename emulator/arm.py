@@ -263,6 +263,7 @@ class Arm:
             "q": [float(x) for x in fw.plant.q],
             "qd": [float(x) for x in fw.plant.qd],
             "effort": [float(x) for x in fw.applied_effort],
+            "disturbance": [float(x) for x in fw.plant.external],
             "rotor_temperature": [float(x) for x in fw.temperature[0]],
             "driver_temperature": [float(x) for x in fw.temperature[1]],
             "modes": [int(m) for m in fw.effective_modes()],

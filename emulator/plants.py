@@ -21,6 +21,8 @@ class Plant(Protocol):
 
     q: np.ndarray
     qd: np.ndarray
+    external: np.ndarray
+    """An effort from outside the controller (the lab's disturbance), added to every step."""
 
     def step(self, effort: np.ndarray, dt: float) -> None:
         """Hold `effort` (Nm, N) constant for `dt` seconds."""
@@ -43,15 +45,18 @@ class DoubleIntegratorPlant:
     def __init__(self, q0: np.ndarray | None = None) -> None:
         self.q = np.zeros(NUM_JOINTS)
         self.qd = np.zeros(NUM_JOINTS)
+        self.external = np.zeros(NUM_JOINTS)
         self.reset(q0)
 
     def reset(self, q0: np.ndarray | None = None) -> None:
         self.q[:] = 0.0 if q0 is None else q0
         self.qd[:] = 0.0
+        self.external[:] = 0.0
 
     def step(self, effort: np.ndarray, dt: float) -> None:
-        self.q += self.qd * dt + 0.5 * effort * dt * dt
-        self.qd += effort * dt
+        accel = effort + self.external
+        self.q += self.qd * dt + 0.5 * accel * dt * dt
+        self.qd += accel * dt
 
     def gravity_truth(self) -> np.ndarray:
         return np.zeros(NUM_JOINTS)
@@ -97,6 +102,7 @@ class MujocoPlant:
         self._c1 = np.zeros(NUM_JOINTS) if coulomb_coef is None else np.asarray(coulomb_coef)
         self.q = np.zeros(NUM_JOINTS)
         self.qd = np.zeros(NUM_JOINTS)
+        self.external = np.zeros(NUM_JOINTS)
         self._build(description)
         self.reset(q0)
 
@@ -134,6 +140,7 @@ class MujocoPlant:
 
     def reset(self, q0: np.ndarray | None = None) -> None:
         self._mujoco.mj_resetData(self.model, self.data)
+        self.external[:] = 0.0
         self._load(np.zeros(NUM_JOINTS) if q0 is None else q0, np.zeros(NUM_JOINTS))
 
     def step(self, effort: np.ndarray, dt: float) -> None:
@@ -143,7 +150,7 @@ class MujocoPlant:
         # friction it was calibrated against.
         load = np.abs(d.qfrc_bias[self._dadr])
         self.model.dof_frictionloss[self._dadr] = self._c0 + self._c1 * load
-        d.qfrc_applied[self._dadr] = effort
+        d.qfrc_applied[self._dadr] = effort + self.external
         steps = max(1, round(dt / self.model.opt.timestep))
         for _ in range(steps):
             self._mujoco.mj_step(self.model, d)

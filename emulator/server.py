@@ -24,6 +24,7 @@ from protocol.description import standard_wxai_v0
 from protocol.errors import ProtocolError
 from protocol.lab import (
     AdvanceRequest,
+    DisturbanceRequest,
     FaultRequest,
     GetImpairmentRequest,
     LabStream,
@@ -622,6 +623,10 @@ class Daemon:
             plant.rebuild(arm.firmware.config.desc, _with_payload(plant.extras, request.kg))
             arm.log.info("payload", "payload now %.3f kg", request.kg)
             return {"payload_kg": request.kg}
+        if isinstance(request, DisturbanceRequest):
+            arm.firmware.plant.external[:] = request.efforts
+            arm.log.info("disturbance", "external effort now %s", list(request.efforts))
+            return {"disturbance": list(request.efforts)}
         if isinstance(request, FaultRequest):
             return _apply_fault(arm, request)
         if isinstance(request, WatchdogRequest):

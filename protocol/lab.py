@@ -173,6 +173,17 @@ class PayloadRequest:
 
 
 @dataclass(frozen=True)
+class DisturbanceRequest:
+    """An external effort on the joints (N·m; N for the gripper), held until changed.
+
+    It acts on the physics only: the firmware never sees it, as with a hand pushing the arm.
+    """
+
+    efforts: tuple[float, ...]
+    arm: int | str | None = None
+
+
+@dataclass(frozen=True)
 class ResetRequest:
     arm: int | str | None = None
 
@@ -204,6 +215,7 @@ LabRequest = (
     | FaultRequest
     | WatchdogRequest
     | PayloadRequest
+    | DisturbanceRequest
     | ResetRequest
     | AdvanceRequest
     | SubscribeRequest
@@ -216,10 +228,30 @@ OPS = (
     "fault",
     "watchdog",
     "payload",
+    "disturbance",
     "reset",
     "advance",
     "subscribe",
 )
+
+
+MAX_DISTURBANCE = 100.0
+
+
+def _disturbance(obj: dict[str, Any]) -> tuple[float, ...]:
+    """`efforts` (7 numbers), or `joint` + `effort` (the others zero)."""
+    if "efforts" in obj:
+        efforts = obj["efforts"]
+        if not isinstance(efforts, list | tuple) or len(efforts) != 7:
+            raise InvalidField(f"efforts: expected 7 numbers, got {efforts!r}")
+        values = {f"efforts[{j}]": v for j, v in enumerate(efforts)}
+        return tuple(_number(values, k, 0.0, -MAX_DISTURBANCE, MAX_DISTURBANCE) for k in values)
+    joint = _integer(obj, "joint", None, 0, 6)
+    if joint is None:
+        raise InvalidField("disturbance: give efforts (7 numbers) or joint and effort")
+    out = [0.0] * 7
+    out[joint] = _number(obj, "effort", 0.0, -MAX_DISTURBANCE, MAX_DISTURBANCE)
+    return tuple(out)
 
 
 def _arm(obj: dict[str, Any]) -> int | str | None:
@@ -280,6 +312,8 @@ def parse_request(obj: Any) -> LabRequest:
             )
         if op == "payload":
             return PayloadRequest(_number(obj, "kg", 0.0, 0.0, 10.0), arm)
+        if op == "disturbance":
+            return DisturbanceRequest(_disturbance(obj), arm)
         if op == "reset":
             return ResetRequest(arm)
         if op == "advance":
@@ -305,6 +339,7 @@ def request_to_dict(request: LabRequest) -> dict[str, Any]:
         FaultRequest: "fault",
         WatchdogRequest: "watchdog",
         PayloadRequest: "payload",
+        DisturbanceRequest: "disturbance",
         ResetRequest: "reset",
         AdvanceRequest: "advance",
         SubscribeRequest: "subscribe",
