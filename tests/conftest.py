@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import itertools
+import random
 import socket
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
@@ -11,8 +11,18 @@ import pytest
 
 from emulator.config import load
 from emulator.server import Daemon
+from protocol.wire import TCP_PORT, UDP_PORT
 
-_hosts = itertools.count(2)
+
+def ports_free(ip: str) -> bool:
+    """Whether the controller's fixed ports can be bound on `ip` (another run may hold them)."""
+    with socket.socket() as tcp, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
+        try:
+            tcp.bind((ip, TCP_PORT))
+            udp.bind((ip, UDP_PORT))
+        except OSError:
+            return False
+    return True
 
 
 def free_port() -> int:
@@ -22,9 +32,17 @@ def free_port() -> int:
 
 
 def fresh_loopback() -> str:
-    """A loopback address no other test in this run uses (the ports are fixed by the driver)."""
-    n = next(_hosts)
-    return f"127.0.{100 + n // 250}.{n % 250 + 2}"
+    """A random loopback address whose controller ports are free.
+
+    The driver cannot choose ports, so each emulated arm needs its own address; random ones,
+    probed, stay apart even when several test runs share the machine.
+    """
+    rng = random.Random()
+    for _ in range(200):
+        ip = f"127.{rng.randrange(200, 254)}.{rng.randrange(0, 256)}.{rng.randrange(2, 254)}"
+        if ports_free(ip):
+            return ip
+    raise RuntimeError("no loopback address with ports 50000/50001 free")
 
 
 @asynccontextmanager

@@ -1,0 +1,236 @@
+"""The arm in 3D in rerun, from the controller's description, animated by the recorded q.
+
+The entity tree is the kinematic tree (rerun facts §6, route A): /arm/base_link/link_1/…/link_6,
+each link's Transform3D relative to its parent is the joint's origin (translation, roll-pitch-
+yaw) followed by the joint's rotation about its axis by q_j — exactly how `protocol.model`
+places the MuJoCo bodies, so the picture is the model's, not a drawing of it. Each link carries
+a line from its origin to the next joint (the palm's to the tool frame). The reference pose is
+drawn beside it as a second, translucent arm (/arm_ref), so a tracking error is visible.
+
+`ArmTraceSink` is the client's `TraceSink` with the arm added to every recording: the loop's
+signals as the sweep logs them, the reported efforts, and the two arms, on the same `t` and
+`tick` timelines, with a blueprint that shows the 3D view beside the plots.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from protocol.description import ARM_JOINTS, ArmDescription
+
+from ..control._validation import FloatArray
+from ..traces import APP_ID, DEFAULT_CONNECT_URL, GROUPS, TraceSink, _listening, log_trace
+from .metrics import ArmRun
+
+LINK_PATHS = tuple(
+    "/".join(["base_link", *(f"link_{i}" for i in range(1, j + 1))]) for j in range(ARM_JOINTS + 1)
+)
+"""Entity paths under an arm root: base_link, base_link/link_1, …, …/link_6."""
+ARM_COLOUR = (230, 140, 30, 255)
+REFERENCE_COLOUR = (80, 160, 255, 110)
+EYE_POSITION = (0.9, -1.1, 0.7)
+EYE_TARGET = (0.1, 0.0, 0.25)
+"""A three-quarter view of the whole arm from its front-right (metres, base frame, z up)."""
+
+
+def rpy_matrix(rpy: Sequence[float]) -> FloatArray:
+    """URDF roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll) (fixed axes x, y, z)."""
+    r, p, y = (float(a) for a in rpy)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return np.asarray(rz @ ry @ rx, dtype=float)
+
+
+def axis_angle_matrix(axis: Sequence[float], angle: float) -> FloatArray:
+    """Rodrigues: R = I + sin θ [k]× + (1 − cos θ) [k]×², k the unit axis."""
+    k = np.asarray(axis, dtype=float)
+    k = k / np.linalg.norm(k)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.asarray(np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx, dtype=float)
+
+
+@dataclass(frozen=True)
+class Chain:
+    """The arm's kinematic chain from the description: joint origins, rotations and axes."""
+
+    origins: FloatArray
+    """(6, 3) joint origins in their parent link's frame."""
+    rotations: FloatArray
+    """(6, 3, 3) the joints' fixed roll-pitch-yaw rotations."""
+    axes: FloatArray
+    """(6, 3) rotation axes in the joint frame."""
+    tool: FloatArray
+    """The tool frame's origin in the palm (link_6) frame."""
+
+    @classmethod
+    def of(cls, description: ArmDescription) -> Chain:
+        joints = description.joints[:ARM_JOINTS]
+        tool = list(description.tool_frame[:3]) or [0.0, 0.0, 0.0]
+        return cls(
+            np.array([j.origin_xyz for j in joints], dtype=float),
+            np.array([rpy_matrix(j.origin_rpy) for j in joints]),
+            np.array([j.axis[:3] for j in joints], dtype=float),
+            np.array(tool, dtype=float),
+        )
+
+    def local(self, q: ArrayLike) -> list[tuple[FloatArray, FloatArray]]:
+        """Per joint j: (translation, rotation) of link j+1 in link j: R_rpy,j · R(axis_j, q_j)."""
+        angles = np.asarray(q, dtype=float)
+        return [
+            (self.origins[j], self.rotations[j] @ axis_angle_matrix(self.axes[j], angles[j]))
+            for j in range(ARM_JOINTS)
+        ]
+
+    def forward(self, q: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """World positions of link_1 … link_6 origins (6, 3) and of the tool point (3,)."""
+        pos, rot = np.zeros(3), np.eye(3)
+        points = []
+        for t, r in self.local(q):
+            pos = pos + rot @ t
+            rot = rot @ r
+            points.append(pos)
+        return np.array(points), pos + rot @ self.tool
+
+
+def _quaternions(rotations: FloatArray) -> FloatArray:
+    """(n, 3, 3) rotation matrices → (n, 4) quaternions, (x, y, z, w) as rerun takes them."""
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_matrix(rotations).as_quat(), dtype=float)
+
+
+def log_arm_geometry(rec: Any, root: str, chain: Chain, colour: Sequence[int]) -> None:
+    """Static geometry: in each link's frame, a line to the next joint (palm: to the tool)."""
+    import rerun as rr
+
+    ends = [*chain.origins, chain.tool]
+    for j, path in enumerate(LINK_PATHS):
+        rec.log(
+            f"{root}/{path}/geom",
+            rr.LineStrips3D(
+                [[[0.0, 0.0, 0.0], list(map(float, ends[j]))]], radii=[0.008], colors=[list(colour)]
+            ),
+            static=True,
+        )
+    rec.log(
+        f"{root}/{LINK_PATHS[-1]}/tool",
+        rr.Points3D([list(map(float, chain.tool))], radii=[0.015], colors=[list(colour)]),
+        static=True,
+    )
+
+
+def log_arm_motion(rec: Any, root: str, chain: Chain, t: FloatArray, q: FloatArray) -> None:
+    """Per tick, each link's Transform3D in its parent (as columns: one chunk per link)."""
+    import rerun as rr
+
+    times = [rr.TimeColumn("t", duration=t), rr.TimeColumn("tick", sequence=np.arange(len(t)))]
+    for j in range(ARM_JOINTS):
+        rotations = np.array(
+            [chain.rotations[j] @ axis_angle_matrix(chain.axes[j], float(qk[j])) for qk in q]
+        )
+        rec.send_columns(
+            f"{root}/{LINK_PATHS[j + 1]}",
+            indexes=times,
+            columns=rr.Transform3D.columns(
+                translation=np.tile(chain.origins[j], (len(t), 1)),
+                quaternion=_quaternions(rotations),
+            ),
+        )
+
+
+def blueprint() -> Any:
+    import rerun.blueprint as rrb
+
+    plots = [rrb.TimeSeriesView(name=g, origin=f"/signals/{g}") for g in (*GROUPS, "effort")]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(
+                name="arm (orange) and its reference (blue)",
+                origin="/",
+                contents=["/arm/**", "/arm_ref/**"],
+                eye_controls=rrb.EyeControls3D(
+                    position=EYE_POSITION, look_target=EYE_TARGET, eye_up=(0.0, 0.0, 1.0)
+                ),
+            ),
+            rrb.Grid(*plots, grid_columns=2),
+            column_shares=[2, 3],
+        ),
+        rrb.TimePanel(timeline="t"),
+        collapse_panels=True,
+    )
+
+
+def log_arm_run(rec: Any, run: ArmRun, chain: Chain, meta: dict[str, Any]) -> None:
+    """Everything of one arm run in one recording."""
+    import rerun as rr
+
+    log_trace(rec, run.trace, meta)
+    times = [
+        rr.TimeColumn("t", duration=run.t),
+        rr.TimeColumn("tick", sequence=np.arange(len(run.t))),
+    ]
+    rec.log("/signals/effort", rr.SeriesLines(names=[f"j{j}" for j in range(7)]), static=True)
+    rec.send_columns(
+        "/signals/effort", indexes=times, columns=rr.Scalars.columns(scalars=run.effort)
+    )
+    rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    log_arm_geometry(rec, "/arm", chain, ARM_COLOUR)
+    log_arm_geometry(rec, "/arm_ref", chain, REFERENCE_COLOUR)
+    log_arm_motion(rec, "/arm", chain, run.t, run.q)
+    log_arm_motion(rec, "/arm_ref", chain, run.t, run.q_ref)
+
+
+class ArmTraceSink(TraceSink):
+    """`TraceSink` whose recordings also show the arm in 3D (same targets, same threading)."""
+
+    def __init__(self, target: str | None, experiment: str, description: ArmDescription) -> None:
+        super().__init__(target, experiment)
+        self.chain = Chain.of(description)
+
+    def record_run(self, run: ArmRun, meta: dict[str, Any] | None = None) -> None:
+        """Hand a finished arm run to the worker (the arrays are not modified afterwards)."""
+        if self._pool is None:
+            return
+        start = time.perf_counter()
+        self.recorded.append(run.name)
+        self._futures.append(
+            self._pool.submit(self._write_run, run, {"run": run.name, **(meta or {})})
+        )
+        with self._lock:
+            self.cost.record_s += time.perf_counter() - start
+
+    def _write_run(self, run: ArmRun, meta: dict[str, Any]) -> None:
+        import rerun as rr
+
+        wall, cpu = time.perf_counter(), time.thread_time()
+        try:
+            if self.kind == "connect" and not _listening(self.url or DEFAULT_CONNECT_URL):
+                self.dropped.append(run.name)
+                return
+            rec = rr.RecordingStream(
+                APP_ID, recording_id=f"{self.experiment}/{run.name}/{uuid.uuid4().hex[:8]}"
+            )
+            rec.set_log_time_enabled(False)
+            if self._tmp is not None:
+                path = self._tmp / f"{len(self._files):03d}.rrd"
+                self._files.append(path)
+                rec.save(path, default_blueprint=blueprint())
+            else:
+                rec.connect_grpc(self.url, default_blueprint=blueprint())
+            log_arm_run(rec, run, self.chain, meta)
+            rec.disconnect()
+        finally:
+            with self._lock:
+                self.cost.runs += 1
+                self.cost.ticks += len(run.t)
+                self.cost.worker_s += time.perf_counter() - wall
+                self.cost.worker_cpu_s += time.thread_time() - cpu
