@@ -113,12 +113,15 @@ class ArmDriver:
         sock = writer.get_extra_info("socket")
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         local_ip = sock.getsockname()[0]
+        # The controller's address as connected: a name that resolves to several replicas
+        # must not send TCP to one and UDP to another.
+        controller_ip = sock.getpeername()[0]
         # A plain non-blocking socket rather than a DatagramTransport: `drain()` must be able
         # to read every datagram already queued, synchronously, for lockstep determinism.
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         udp.setblocking(False)
         udp.bind((local_ip, 0))
-        udp.connect((self.host, UDP_PORT))
+        udp.connect((controller_ip, UDP_PORT))
         self._udp = udp
         loop.add_reader(udp.fileno(), self._read_ready)
         port = udp.getsockname()[1]
