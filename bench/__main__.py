@@ -13,6 +13,7 @@ import os
 import platform
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,18 @@ def machine() -> dict[str, Any]:
         "cpu_model": cpu_model(),
         "python": platform.python_version(),
         "loadavg_start": list(os.getloadavg()),
+        "cpu_pressure_start": cpu_pressure(),
     }
+
+
+def cpu_pressure() -> dict[str, float] | None:
+    """PSI: the share of time some runnable task waited for a CPU (avg10/60/300, %)."""
+    try:
+        line = Path("/proc/pressure/cpu").read_text().splitlines()[0]
+    except (OSError, IndexError):
+        return None
+    fields = dict(f.split("=", 1) for f in line.split()[1:])
+    return {k: float(v) for k, v in fields.items() if k.startswith("avg")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,11 +62,18 @@ def main(argv: list[str] | None = None) -> int:
         "--only", action="append", choices=MODULES, help="run only this benchmark (repeatable)"
     )
     p.add_argument("--out", type=Path, help="JSON path (default bench/results/<date>.json)")
+    p.add_argument(
+        "--md",
+        type=Path,
+        help="also write the table as Markdown here (default: bench/results/latest.md, "
+        "for a full run: every benchmark, not --quick)",
+    )
     args = p.parse_args(argv)
     if not 0.5 <= args.seconds <= 600:
         p.error("--seconds: between 0.5 and 600")
     opts = Options(seconds=5.0 if args.quick else args.seconds, quick=args.quick)
     info = machine()
+    t_start = time.monotonic()
     started = dt.datetime.now().astimezone()
     report: dict[str, Any] = {
         "started_at": started.isoformat(timespec="seconds"),
@@ -65,16 +84,56 @@ def main(argv: list[str] | None = None) -> int:
     sections: list[str] = []
     for bench in load(args.only):
         t0 = time.monotonic()
-        rows = bench.run(opts)
+        try:
+            rows = bench.run(opts)
+        except Exception as exc:  # one benchmark's failure must not lose the others' figures
+            traceback.print_exc()
+            error = f"{type(exc).__name__}: {exc}"
+            report["benchmarks"][bench.name] = {
+                "error": error,
+                "elapsed_s": time.monotonic() - t0,
+            }
+            sections.append(f"{bench.name}: FAILED ({error.splitlines()[0][:300]})")
+            continue
         report["benchmarks"][bench.name] = {"rows": rows, "elapsed_s": time.monotonic() - t0}
         sections.append(bench.render(rows, opts, info))
     info["loadavg_end"] = list(os.getloadavg())
-    print("\n\n".join(sections))
+    info["cpu_pressure_end"] = cpu_pressure()
+    report["elapsed_s"] = time.monotonic() - t_start
+    table = "\n\n".join(sections)
+    print(table)
     out = args.out or RESULTS / f"{started.date().isoformat()}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
     print(f"\nwrote {out}")
+    md = args.md or (RESULTS / "latest.md" if args.only is None and not args.quick else None)
+    if md is not None:
+        md.parent.mkdir(parents=True, exist_ok=True)
+        md.write_text(markdown(table, report))
+        print(f"wrote {md}")
     return 0
+
+
+def markdown(table: str, report: dict[str, Any]) -> str:
+    """The printed table as a README section: the machine line, then the table verbatim."""
+    m = report["machine"]
+    load0 = " ".join(f"{x:.2f}" for x in m["loadavg_start"])
+    load1 = " ".join(f"{x:.2f}" for x in m["loadavg_end"])
+    psi = ""
+    if m.get("cpu_pressure_start") and m.get("cpu_pressure_end"):
+        a, b = m["cpu_pressure_start"], m["cpu_pressure_end"]
+        psi = (
+            f" CPU pressure (some, avg60) {a['avg60']:.0f} % → {b['avg60']:.0f} % "
+            "(the share of time a runnable task waited for a CPU)."
+        )
+    opts = report["options"]
+    run = "python -m bench" + (" --quick" if opts["quick"] else f" --seconds {opts['seconds']:g}")
+    return (
+        f"Machine: {m['cpu_model']}, {m['cpu_count']} CPUs, {m['platform']}, Python "
+        f"{m['python']}; load average (1, 5, 15 min) {load0} at the start, {load1} at the end."
+        f"{psi} `{run}`, {report['started_at']}, {report['elapsed_s'] / 60:.1f} min.\n\n"
+        f"```text\n{table}\n```\n"
+    )
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from . import HostLoad, Options, Row, register
+from .procs import die_with_parent
 
 RATE_HZ = 500.0
 PERIOD_S = 1.0 / RATE_HZ
@@ -67,6 +68,7 @@ async def daemon(plant: str = "wxai") -> AsyncIterator[int]:
         stdin=asyncio.subprocess.DEVNULL,
         stdout=asyncio.subprocess.DEVNULL,
         stderr=asyncio.subprocess.PIPE,
+        preexec_fn=die_with_parent,
     )
     tail: deque[str] = deque(maxlen=40)
     started = asyncio.get_running_loop().create_future()
@@ -327,6 +329,7 @@ async def baseline_phase(name: str, seconds: float) -> Row:
         *("--pace", pace, "--work", work),
         stdin=asyncio.subprocess.DEVNULL,
         stdout=asyncio.subprocess.PIPE,
+        preexec_fn=die_with_parent,
     )
     try:
         out, _ = await asyncio.wait_for(proc.communicate(), seconds + START_TIMEOUT_S)

@@ -76,6 +76,7 @@ class Reception:
 class LinkStats:
     sent: int = 0
     received: int = 0
+    send_failed: int = 0
     rtt_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
 
     @property
@@ -235,12 +236,15 @@ class ArmDriver:
         if self._udp is None:
             raise ConnectionLost("not connected")
         now = time.monotonic()
-        self._inflight.append(now)
         while self._inflight and now - self._inflight[0] > self.timeout_s:
             self._inflight.popleft()  # lost: it will never be answered
-        self.stats.sent += 1
-        with contextlib.suppress(ConnectionRefusedError):
+        try:
             self._udp.send(data)
+        except (ConnectionRefusedError, BlockingIOError):
+            self.stats.send_failed += 1  # never left: no reply to wait for, no RTT to skew
+            return
+        self._inflight.append(now)
+        self.stats.sent += 1
 
     def send(self, robot_input: RobotInput) -> None:
         """One command datagram; its reply (the output) arrives asynchronously."""

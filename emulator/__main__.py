@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
+# Before numpy loads: the firmware's 7-element algebra gains nothing from BLAS threads, and
+# their spinning costs the 500 Hz loop (measured: a small dlqr 10-20x slower with them).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import asyncio
 import logging
 import signal

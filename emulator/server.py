@@ -54,6 +54,8 @@ log = logging.getLogger("emulator")
 SLOW_FRAME_S = 10.0
 """A TCP frame that stays incomplete this long is a slow-loris: the connection is closed."""
 BARRIER_TIMEOUT_S = 5.0
+MAX_CATCH_UP = 5
+"""Overdue ticks one wake-up may run; older ones are dropped (and counted)."""
 READER_BATCH = 16
 """Datagrams one socket wake-up handles before the loop serves its timers again: a driver
 that answers every reply at once keeps the socket non-empty, and reading it to empty would
@@ -140,6 +142,7 @@ class LoopTiming(TickTiming):
         self.period_s = period_s
         self.wakeups = 0
         self.since_s = 0.0
+        self.skipped = 0
         self.missed_per_wake: deque[int] = deque()
 
     def record(self, lateness: float, missed: int) -> None:
@@ -153,6 +156,7 @@ class LoopTiming(TickTiming):
         super().reset()
         self.missed_per_wake.clear()
         self.wakeups = 0
+        self.skipped = 0
         self.since_s = now
 
     def recent(self, wakeups: int) -> tuple[list[float], list[int]]:
@@ -167,6 +171,7 @@ class LoopTiming(TickTiming):
             "ticks": self.ticks,
             "missed": self.missed,
             "wakeups": self.wakeups,
+            "skipped": self.skipped,
             "since_s": self.since_s,
             **_lateness_stats(list(self.lateness_s), list(self.missed_per_wake), self.period_s),
         }
@@ -282,6 +287,7 @@ class Daemon:
     _advance_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
     _tick_timer: TimerFd | None = None
     _release_timer: TimerFd | None = None
+    _armed_release: float | None = None
     _t0: float = 0.0
     _stopped: asyncio.Event = field(default_factory=asyncio.Event)
     _uplink_horizon: list[float] = field(default_factory=list)
@@ -377,17 +383,26 @@ class Daemon:
         if expirations == 0:
             return
         wake = monotonic()
-        for k in range(expirations):
+        # A starved loop catches up a few ticks at a time and drops the rest: running every
+        # overdue tick back to back makes each wake-up later than the last (a spiral in which
+        # sockets and signals go unserved). Dropped ticks are missed ticks; the plant loses
+        # that time, as a stalled firmware would.
+        skipped = max(0, expirations - MAX_CATCH_UP)
+        self._tick_index += skipped
+        self.timing.skipped += skipped
+        run = expirations - skipped
+        for k in range(run):
             self._tick_index += 1
             nominal = self._t0 + (self._tick_index - 1) * self.period_s
             self._run_tick(nominal)
-            if k == expirations - 1:
+            if k == run - 1:
                 self.timing.record(wake - nominal, expirations - 1)
         self._rearm_release()
 
     def _on_release_timer(self) -> None:
         assert self._release_timer is not None
         if self._release_timer.expirations():
+            self._armed_release = None  # it fired: a one-shot timer is disarmed now
             now = monotonic()
             for arm in self.arms:
                 self.send(arm, arm.process(now))
@@ -398,8 +413,12 @@ class Daemon:
         if self._release_timer is None:
             return
         times = [t for t in (arm.next_release() for arm in self.arms) if t is not None]
-        if times:
-            self._release_timer.arm(min(times))
+        deadline = min(times) if times else None
+        if deadline == self._armed_release:
+            return  # a timerfd_settime per datagram is measurable; skip the unchanged ones
+        self._armed_release = deadline
+        if deadline is not None:
+            self._release_timer.arm(deadline)
         else:
             self._release_timer.disarm()
 

@@ -1,0 +1,285 @@
+"""Scale: how many arms one daemon serves on one core at 500 Hz, and what each arm costs.
+
+For each plant and N = 1, 2, 4, 8, 12, 16, 24, 32, 48, 64: a fresh daemon serving N arms (on
+127.0.0.x addresses checked free), pinned to CPU 0 (`sched_setaffinity` at spawn), and this
+process, pinned to CPU 1, driving every arm at 100 Hz with the lesson's traffic (per host tick
+a poll and a position command, as `HostLoop` sends; the replies are read by each `ArmDriver`,
+but no controller runs, so that the client core keeps up at large N). After a warm-up the lab's
+`status(reset_timing=True)` opens the timing window, and closes it after the measurement:
+p99 lateness and missed ticks cover exactly that window, the daemon's CPU time
+(/proc/<pid>/stat utime + stime) the same interval.
+
+A step passes with p99 lateness ≤ 0.5 ms and no missed tick. Stepping goes on past a failing
+step (on a shared host one may be another job's burst) and stops after three failing in a
+row, or when the daemon is overloaded: its core saturated, more than 3 ticks per wake-up on
+average, or the lab or a client's connection not answered in time (an overloaded daemon runs
+every overdue tick back to back, so it falls further behind and stops answering).
+
+CPU per arm per tick = daemon CPU / (window ticks × N); its slope over N (least squares, over
+the steps that were not overloaded) is the marginal cost of one more arm, without the loop's
+fixed cost; 2 ms over that slope is the compute bound on arms per core.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from . import HostLoad, Options, Row, register
+from .procs import connect_holding, cpu_seconds, daemon, fmt, free_ips, host_cpus
+
+STEPS = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64)
+PLANTS = ("wxai", "double-integrator")
+CLIENT_HZ = 100.0
+PERIOD_US = 2000.0
+WARMUP_S = 1.0
+TARGET_P99_MS = 0.5
+TARGET_ARMS = 8
+TARGET_CPU_US = 100.0
+SATURATED = 0.9
+"""Daemon CPU use (cores) at which stepping further only measures an overloaded core."""
+FIRST_IP = 100
+MAX_FAILS = 3
+MAX_TICKS_PER_WAKE = 3.0
+"""Ticks per wake-up beyond which the loop is catching up rather than keeping time."""
+MAX_LAB_S = 1.0
+"""A lab status slower than this: the loop is so far behind that it barely serves sockets."""
+LAB_TIMEOUT_S = 30.0
+
+
+async def _drive(driver: Any, hold: Any, offset_s: float, stop: asyncio.Event) -> None:
+    """100 Hz from `offset_s` on: a poll and a command per tick; replies handled by the driver."""
+    period = 1.0 / CLIENT_HZ
+    t0 = time.monotonic() + offset_s
+    k = 0
+    while not stop.is_set():
+        now = time.monotonic()
+        if now > t0 + (k + 1) * period:
+            k = int((now - t0) / period)  # late by more than a period: skip, never burst
+        delay = t0 + k * period - now
+        if delay > 0:
+            await asyncio.sleep(delay)
+        driver.poll()
+        driver.send(hold)
+        k += 1
+        if k % 64 == 0:
+            driver.drain()  # the driver keeps receptions until drained
+
+
+class Overloaded(Exception):
+    """The daemon could not keep its clients or its lab answered in time."""
+
+
+async def _step(plant: str, ips: list[str], seconds: float, pin: bool) -> Row:
+    n = len(ips)
+    row: Row = {"name": f"{plant}, {n} arm(s)", "kind": "step", "plant": plant, "arms": n}
+    try:
+        row.update(await _measure_step(plant, ips, seconds, pin))
+    except Overloaded as exc:
+        row.update(overloaded=str(exc), passes=False)
+        return row
+    p99 = row["lateness_ms_p99"]
+    per_wake = row["ticks"] / row["wakeups"] if row["wakeups"] else math.inf
+    row["overloaded"] = (
+        f"{per_wake:.1f} ticks per wake-up (catching up)"
+        if per_wake > MAX_TICKS_PER_WAKE
+        else f"the lab took {row['lab_s']:.1f} s to answer"
+        if row["lab_s"] > MAX_LAB_S
+        else None
+    )
+    row["passes"] = bool(
+        p99 is not None and p99 <= TARGET_P99_MS and row["missed"] == 0 and not row["arm_errors"]
+    )
+    return row
+
+
+async def _measure_step(plant: str, ips: list[str], seconds: float, pin: bool) -> Row:
+    from client.driver import ConnectionLost
+    from client.lab import LabClient
+
+    n = len(ips)
+    async with daemon(ips, plant, cpus={0} if pin else None, stop_timeout_s=3.0) as d:
+        lab = await LabClient("127.0.0.1", d.lab_port).connect()
+        stop = asyncio.Event()
+        drivers: list[Any] = []
+        tasks: list[asyncio.Task[None]] = []
+        try:
+            try:
+                for ip in ips:
+                    drivers.append(await connect_holding(ip))
+            except (TimeoutError, ConnectionLost, OSError) as exc:
+                raise Overloaded(
+                    f"a client could not connect ({len(drivers)}/{n} had): "
+                    f"{type(exc).__name__} {exc}"
+                ) from None
+            tasks = [
+                asyncio.create_task(_drive(drv, hold, i / n / CLIENT_HZ, stop))
+                for i, (drv, hold) in enumerate(drivers)
+            ]
+            await asyncio.sleep(WARMUP_S)
+            try:
+                start = await asyncio.wait_for(lab.status(reset_timing=True), LAB_TIMEOUT_S)
+                c0, t0 = cpu_seconds(d.pid), time.monotonic()
+                await asyncio.sleep(seconds)
+                end = await asyncio.wait_for(lab.status(reset_timing=True), LAB_TIMEOUT_S)
+                c1, t1 = cpu_seconds(d.pid), time.monotonic()
+                s0 = time.monotonic()
+                await asyncio.wait_for(lab.status(arm=0), LAB_TIMEOUT_S)
+                lab_s = time.monotonic() - s0
+            except TimeoutError:
+                raise Overloaded(f"the lab did not answer within {LAB_TIMEOUT_S:g} s") from None
+        finally:
+            stop.set()
+            for task in tasks:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(task, 1.0)
+            for drv, _hold in drivers:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(drv.close(), 2.0)
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(lab.close(), 2.0)
+    timing = end["timing"]
+    ticks = int(timing["ticks"])
+    cpu = c1 - c0
+    inputs = sum(
+        b["datagrams"]["in"] - a["datagrams"]["in"]
+        for a, b in zip(start["arms"], end["arms"], strict=True)
+    )
+    return {
+        "window_s": t1 - t0,
+        "ticks": ticks,
+        "wakeups": int(timing.get("wakeups", 0)),
+        "missed": int(timing["missed"]),
+        "lateness_ms_p50": timing.get("lateness_ms_p50"),
+        "lateness_ms_p99": timing.get("lateness_ms_p99"),
+        "lateness_ms_max": timing.get("lateness_ms_max"),
+        "window_complete": timing.get("window_complete"),
+        "daemon_cpu_s": cpu,
+        "daemon_cores": cpu / (t1 - t0),
+        "cpu_us_per_arm_tick": cpu / (ticks * n) * 1e6 if ticks else None,
+        "inputs_per_arm_s": inputs / n / (t1 - t0),
+        "arm_errors": [a["error_state"] for a in end["arms"] if a["error_state"] != "none"],
+        "lab_s": lab_s,
+    }
+
+
+def _slope(rows: list[Row]) -> float | None:
+    """Least-squares µs of daemon CPU per tick per extra arm."""
+    pts = [
+        (r["arms"], r["daemon_cpu_s"] / r["ticks"] * 1e6)
+        for r in rows
+        if r.get("ticks") and not r.get("overloaded")
+    ]
+    if len(pts) < 2:
+        return None
+    x, y = np.array(pts, dtype=float).T
+    return float(np.polyfit(x, y, 1)[0])
+
+
+async def _measure(opts: Options) -> list[Row]:
+    seconds = max(2.0, opts.seconds / 6.0)
+    budget_s = 40.0 if opts.quick else 70.0
+    cpus = host_cpus()
+    pin = len(cpus) >= 2 and 0 in cpus and 1 in cpus
+    ips = free_ips(max(STEPS), FIRST_IP)
+    rows: list[Row] = []
+    mine = os.sched_getaffinity(0)
+    if pin:
+        os.sched_setaffinity(0, {1})
+    try:
+        for plant in PLANTS:
+            t_plant = time.monotonic()
+            steps: list[Row] = []
+            fails = 0
+            stopped = "reached the last step"
+            for n in STEPS:
+                if time.monotonic() - t_plant > budget_s:
+                    stopped = f"time budget ({budget_s:g} s) spent"
+                    break
+                row = await _step(plant, ips[:n], seconds, pin)
+                steps.append(row)
+                fails = 0 if row["passes"] else fails + 1
+                if row.get("overloaded"):
+                    stopped = f"overloaded at {n} arms: {row['overloaded']}"
+                    break
+                if row["daemon_cores"] >= SATURATED:
+                    stopped = f"the daemon's core saturated at {n} arms"
+                    break
+                if fails >= MAX_FAILS:
+                    stopped = f"{MAX_FAILS} failing steps in a row"
+                    break
+            passing = [r["arms"] for r in steps if r["passes"]]
+            slope = _slope(steps)
+            rows += steps
+            rows.append(
+                {
+                    "name": f"{plant}: summary",
+                    "kind": "summary",
+                    "plant": plant,
+                    "most_arms_passing": max(passing) if passing else 0,
+                    "stopped": stopped,
+                    "marginal_cpu_us_per_arm_tick": slope,
+                    "compute_bound_arms": int(PERIOD_US // slope) if slope and slope > 0 else None,
+                    "pinned": pin,
+                }
+            )
+    finally:
+        if pin:
+            os.sched_setaffinity(0, mine)
+    return rows
+
+
+def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
+    host = next((r for r in rows if r["kind"] == "host"), {})
+    pinned = any(r.get("pinned") for r in rows if r["kind"] == "summary")
+    lines = [
+        "scale: one daemon, N arms, 500 Hz"
+        + (", daemon pinned to CPU 0, clients on CPU 1" if pinned else " (not pinned: < 2 CPUs)")
+        + f"; every arm driven at {CLIENT_HZ:g} Hz (poll + command)",
+        f"{'step':<26}{'p50 ms':>8}{'p99 ms':>8}{'max ms':>8}{'missed':>7}{'cores':>7}"
+        f"{'µs/arm/tick':>12}{'in/arm/s':>9}  verdict",
+    ]
+    for row in rows:
+        if row["kind"] == "step" and "ticks" not in row:
+            lines.append(f"{row['name']:<26}  FAIL: overloaded ({row['overloaded']})")
+        elif row["kind"] == "step":
+            verdict = "pass" if row["passes"] else "FAIL"
+            if row.get("overloaded"):
+                verdict += f" (overloaded: {row['overloaded']})"
+            if row["arm_errors"]:
+                verdict += f" ({len(row['arm_errors'])} arm errors: {row['arm_errors'][0]})"
+            lines.append(
+                f"{row['name']:<26}{fmt(row['lateness_ms_p50'])}{fmt(row['lateness_ms_p99'])}"
+                f"{fmt(row['lateness_ms_max'])}{row['missed']:>7}{row['daemon_cores']:7.2f}"
+                f"{fmt(row['cpu_us_per_arm_tick'], '12.1f', 12)}{row['inputs_per_arm_s']:9.0f}"
+                f"  {verdict}"
+            )
+        elif row["kind"] == "summary":
+            slope = row["marginal_cpu_us_per_arm_tick"]
+            bound = row["compute_bound_arms"]
+            lines.append(
+                f"  {row['plant']}: most arms passing {row['most_arms_passing']} "
+                f"(target ≥ {TARGET_ARMS} for wxai; stopped: {row['stopped']}); marginal CPU "
+                f"{fmt(slope, '.1f', 1)} µs/arm/tick (target ≤ {TARGET_CPU_US:g}), "
+                f"compute bound {bound if bound is not None else '-'} arms per core"
+            )
+    if host.get("others_cpu_cores") is not None:
+        lines.append(
+            f"(pass: p99 ≤ {TARGET_P99_MS:g} ms and 0 missed; the rest of the host used "
+            f"{host['others_cpu_cores']:.1f} cores meanwhile, on both CPUs)"
+        )
+    return "\n".join(lines)
+
+
+@register("scale", render=render)
+def run(opts: Options) -> list[Row]:
+    host = HostLoad()
+    rows = asyncio.run(_measure(opts))
+    rows.append({"name": "host", "kind": "host", "others_cpu_cores": host.others_cores()})
+    return rows
