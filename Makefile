@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench soak clean driver-venvs
+.PHONY: demo demo-arm test lint bench soak clean driver-venvs
 
 # The vendor driver of older firmware lines, one environment each (a Python environment holds
 # one trossen_arm), for the interop battery against --firmware-version 1.9 / 1.10. x86_64 only.
@@ -27,6 +27,9 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) -m client.demo
 
+demo-arm: $(STAMP)
+	$(PY) -m client.arm.demo
+
 test: $(STAMP) $(DRIVER_VENVS)
 	$(PY) -m pytest
 
@@ -39,4 +42,29 @@ bench: $(STAMP)
 	$(PY) -m bench
 
 clean:
-	rm -rf $(VENV) .venv-driver-* .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) .venv-driver-* bench/.venv-sim .pytest_cache .mypy_cache .ruff_cache
+
+# --- docker: wheelhouse, images, compose stack and tests; see docker/README.md -----
+# BASE_IMAGE (environment or `make ... BASE_IMAGE=tag`) is the images' base; unset, the
+# Dockerfile's default, python:3.11-slim-bookworm. `make docker-base` prints a local one.
+COMPOSE ?= $(shell docker compose version >/dev/null 2>&1 && echo 'docker compose' || echo docker-compose)
+COMPOSE_ENV := $(if $(BASE_IMAGE),BASE_IMAGE=$(BASE_IMAGE))
+COMPOSE_FILE_ARG := -f docker/compose.yaml
+
+.PHONY: docker-base wheelhouse docker-images compose-up compose-test
+
+docker-base:
+	docker/build-base-image.sh
+
+wheelhouse: $(STAMP)
+	PYTHON=$(PY) docker/build-wheelhouse.sh
+
+docker-images: wheelhouse
+	$(COMPOSE_ENV) $(COMPOSE) $(COMPOSE_FILE_ARG) --profile test --profile rerun build
+
+compose-up: wheelhouse
+	$(COMPOSE_ENV) $(COMPOSE) $(COMPOSE_FILE_ARG) up --build --exit-code-from client
+
+compose-test: $(STAMP)
+	$(COMPOSE_ENV) $(PY) -m pytest tests/compose -m compose -v
+# --- end docker ------------------------------------------------------------------------------

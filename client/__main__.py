@@ -1,78 +1,226 @@
-"""`python -m client <experiment>`: the lesson's experiments against a controller."""
+"""`python -m client <experiment>`: the lesson's experiments against a controller, over UDP.
+
+Each prints the lesson's table, writes the figures as JSON (`--json`), and streams every run's
+ticks to rerun (`--rerun save:PATH.rrd | serve[:PORT] | connect[:URL]`).
+"""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
 import json
+import math
+import os
+import signal
 import sys
+import threading
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
 from protocol.lab import LAB_PORT
 
+from .experiments import arm as arm_experiments
+from .experiments import augmented, bryson, latency, sweep
+from .experiments.lesson import LESSON_TOLERANCES
+from .experiments.progress import Progress
 from .experiments.session import Session
-from .experiments.sweep import LESSON_R, SweepSettings, format_table, run_sweep
 from .traces import TraceSink
 
-
-def _progress(enabled: bool):
-    def show(message: str) -> None:
-        if enabled:
-            print(f"\r\033[K… {message}", end="", file=sys.stderr, flush=True)
-
-    return show
+Runner = Callable[[Session, Callable[..., None], Progress], Awaitable[dict[str, Any]]]
 
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m client", description=__doc__)
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--host", default="127.0.0.1", help="the controller's address")
-    common.add_argument("--lab-host", default="127.0.0.1")
+    common.add_argument("--lab-host", default="127.0.0.1", help="the emulator's lab address")
     common.add_argument("--lab-port", type=int, default=LAB_PORT)
+    common.add_argument(
+        "--lab-token",
+        default=os.environ.get("INERVE_LAB_TOKEN"),
+        help="token for the emulator's lab (default: $INERVE_LAB_TOKEN)",
+    )
     common.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
     common.add_argument("--rate-hz", type=float, default=100.0, help="host loop rate")
     common.add_argument("--json", type=Path, help="write the result here")
-    common.add_argument("--rerun", help="save:PATH.rrd | serve | connect[:URL]")
+    common.add_argument(
+        "--rerun",
+        metavar="TARGET",
+        help="save:PATH.rrd | serve[:PORT] (held until Ctrl-C) | connect[:URL]",
+    )
+    common.add_argument(
+        "--no-progress", action="store_true", help="no progress bar, even on a terminal"
+    )
     sub = p.add_subparsers(dest="experiment", required=True)
-    sweep = sub.add_parser("sweep", parents=[common], help="the Q/R sweep table")
-    sweep.add_argument("--R", type=float, nargs="+", default=list(LESSON_R))
-    sweep.add_argument("--q-tol", type=float, default=0.05)
-    sweep.add_argument("--v-tol", type=float, default=1.0)
-    sweep.add_argument("--step", type=float, default=0.05)
+
+    s = sub.add_parser("sweep", parents=[common], help="the Q/R sweep table")
+    s.add_argument("--R", type=float, nargs="+", default=list(sweep.LESSON_R))
+    s.add_argument("--q-tol", type=float, default=LESSON_TOLERANCES[0])
+    s.add_argument("--v-tol", type=float, default=LESSON_TOLERANCES[1])
+    s.add_argument("--step", type=float, default=0.05)
+
+    a = sub.add_parser(
+        "augmented", parents=[common], help="naive Bryson vs delay-augmented LQR at a delay"
+    )
+    a.add_argument("--delay-ms", type=float, default=80.0, help="uplink delay (whole ticks)")
+    _tolerances(a)
+    a.add_argument("--step", type=float, default=0.05)
+
+    lat = sub.add_parser("latency", parents=[common], help="RTT histogram, loss, implications")
+    lat.add_argument("--seconds", type=float, default=10.0)
+    lat.add_argument(
+        "--resolution-ms",
+        type=float,
+        default=1.0,
+        help="virtual clock: the time step replies are timed with",
+    )
+
+    b = sub.add_parser("bryson", parents=[common], help="Bryson's rule, the design, checkpoints")
+    _tolerances(b)
+    b.add_argument("--step", type=float, default=0.05)
+    arm_experiments.add_parser(sub, [common])
     return p
 
 
-async def run(args: argparse.Namespace) -> dict[str, Any]:
-    session = await Session.open(args.host, args.lab_host, args.lab_port, args.clock, args.rate_hz)
-    sink = TraceSink(args.rerun, args.experiment)
-    progress = _progress(sys.stderr.isatty() and args.json is None)
-    try:
-        settings = SweepSettings(
+def _tolerances(p: argparse.ArgumentParser) -> None:
+    q, v, u = LESSON_TOLERANCES
+    p.add_argument("--q-tol", type=float, default=q, help="position tolerance, rad")
+    p.add_argument("--v-tol", type=float, default=v, help="velocity tolerance, rad/s")
+    p.add_argument("--u-tol", type=float, default=u, help="command tolerance, rad/s²")
+
+
+def _sweep_units(settings: sweep.SweepSettings) -> int:
+    """Runs a sweep will take: a step response, then delays up to the analytic ceiling."""
+    units = 0
+    for r in settings.R:
+        crit = sweep.design(settings, r)["critical_delay_ms_analytic"]
+        ceiling = settings.max_delay_ms if crit is None else min(crit, settings.max_delay_ms)
+        units += 1 + math.ceil(ceiling / settings.delay_step_ms)
+    return units
+
+
+def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[str, Any]], str]]:
+    """What to run: (progress units, runner, table formatter)."""
+    if args.experiment == "sweep":
+        ss = sweep.SweepSettings(
             R=tuple(args.R),
             q_tol=args.q_tol,
             v_tol=args.v_tol,
             step=args.step,
             rate_hz=args.rate_hz,
         )
-        result = await run_sweep(session, settings, on_trace=sink.record, progress=progress)
-        progress("")
-        print(format_table(result))
+        return (
+            _sweep_units(ss),
+            lambda session, on_trace, progress: sweep.run_sweep(session, ss, on_trace, progress),
+            sweep.format_table,
+        )
+    if args.experiment == "augmented":
+        sa = augmented.AugmentedSettings(
+            delay_ms=args.delay_ms,
+            q_tol=args.q_tol,
+            v_tol=args.v_tol,
+            u_tol=args.u_tol,
+            step=args.step,
+            rate_hz=args.rate_hz,
+        )
+        return (
+            len(augmented.RUNS),
+            lambda session, on_trace, progress: augmented.run_augmented(
+                session, sa, on_trace, progress
+            ),
+            augmented.format_table,
+        )
+    if args.experiment == "latency":
+        sl = latency.LatencySettings(
+            seconds=args.seconds, rate_hz=args.rate_hz, resolution_ms=args.resolution_ms
+        )
+        return (
+            max(1, math.ceil(args.seconds)),
+            lambda session, on_trace, progress: latency.run_latency(
+                session, sl, on_trace, progress
+            ),
+            latency.format_table,
+        )
+    sb = bryson.BrysonSettings(
+        q_tol=args.q_tol, v_tol=args.v_tol, u_tol=args.u_tol, step=args.step, rate_hz=args.rate_hz
+    )
+    return (
+        1,
+        lambda session, on_trace, progress: bryson.run_bryson(session, sb, on_trace, progress),
+        bryson.format_table,
+    )
+
+
+async def run(args: argparse.Namespace, sink: TraceSink) -> dict[str, Any]:
+    units, runner, table = experiment(args)
+    progress = Progress(units, sys.stderr.isatty() and not args.no_progress)
+    session: Session | None = None
+    try:
+        session = await Session.open(
+            args.host, args.lab_host, args.lab_port, args.clock, args.rate_hz, args.lab_token
+        )
+        result = await runner(session, sink.record, progress)
     finally:
-        await session.close()
+        progress.finish()
+        if session is not None:
+            await session.close()
         written = sink.close()
+    text = table(result)
+    print(text)
+    sink.log_text(f"{args.experiment} table", text)
     if written:
         result["rerun"] = written
-        print(f"traces: {written}")
+        cost = sink.cost.summary()
+        result["rerun_cost"] = cost
+        print(
+            f"traces: {written} ({cost['runs']} runs, {cost['ticks']} ticks; "
+            f"{cost['record_us_per_tick']:.2f} µs/tick in the experiment, "
+            f"{cost['worker_us_per_tick']:.1f} µs/tick on the rerun thread)"
+        )
+    if sink.dropped:
+        result["rerun_dropped"] = list(sink.dropped)
+        print(f"traces: {len(sink.dropped)} of {len(sink.recorded)} runs dropped (no viewer)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1) + "\n")
     return result
 
 
+def hold_until_interrupted() -> None:
+    """Keep a served stream up for late viewers until Ctrl-C or SIGTERM (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    stop = threading.Event()
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in signals}
+    try:
+        stop.wait()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    asyncio.run(run(args))
+    p = parser()
+    args = p.parse_args(argv)
+    if args.experiment == "arm":  # the coupled arm keeps its own sink (the 3D arm)
+        asyncio.run(arm_experiments.run(args))
+        return 0
+    try:
+        sink = TraceSink(args.rerun, args.experiment)
+    except ValueError as exc:
+        p.error(str(exc))
+    if sink.serving:
+        print(f"rerun: serving at {sink.url} (view: rerun {sink.url})", file=sys.stderr, flush=True)
+    try:
+        asyncio.run(run(args, sink))
+        if sink.serving:
+            sys.stdout.flush()
+            print("rerun: still serving for late viewers; Ctrl-C stops", file=sys.stderr)
+            hold_until_interrupted()
+    finally:
+        sink.stop()
     return 0
 
 

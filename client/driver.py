@@ -254,6 +254,11 @@ class ArmDriver:
         """Ask for the output without commanding anything (`0x01`)."""
         self._send(encode_udp_request(OutputRequest()))
 
+    def forget_in_flight(self) -> None:
+        """Datagrams the far side will never answer (a reset dropped them): stop pairing
+        replies with their send times, or every later RTT would be off by one or more."""
+        self._inflight.clear()
+
     def drain(self) -> list[Reception]:
         """Every output received since the last drain (reading the socket now), oldest first."""
         self._read_ready()

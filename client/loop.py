@@ -145,6 +145,7 @@ class HostLoop:
         """Forget outputs of earlier runs and wait for a first one (a delayed path needs time)."""
         driver = self.driver
         driver.drain()
+        driver.forget_in_flight()
         driver.poll()
         for _ in range(1000):
             if self.lab is not None:

@@ -1,5 +1,5 @@
 """The coupled 6-joint arm: its model from the controller's description, linearisations,
-and the controllers of issue 6 (6×12 LQR, six PD loops, time-varying LQR, the vendor's loop).
+and the controllers (6×12 LQR, six PD loops, time-varying LQR, the vendor's loop).
 
 Modules
 -------

@@ -15,8 +15,8 @@ Both take an optional `disturbance(t)` (N·m per arm joint), injected **client-s
 uses the lab's `disturbance` op on the physics instead; the delay kick uses this): in the effort
 modes it is added to the commanded torque after the control law (the law never sees it); in
 position mode it goes through the feed-forward acceleration, q̈_ff += M_c(q)⁻¹ d, which the
-firmware turns into exactly d more torque through its own mass matrix M_c (its friction term aside). Either way the
-motors produce it, so the reported effort includes it.
+firmware turns into exactly d more torque through its own mass matrix M_c (its friction term
+aside). Either way the motors produce it, so the reported effort includes it.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""`arm hover|track|payload|delay`: the coupled arm over the socket (issue 6).
+"""`arm hover|track|payload|delay`: the coupled arm over the socket.
 
 The client reads the arm's description from the controller, builds the model with
 `protocol.model`'s builder and a payload it is told, linearises about the hover q*, and runs
@@ -931,7 +931,7 @@ def _add_subcommands(sub: Any, shared: Sequence[argparse.ArgumentParser]) -> Non
     delay.add_argument("--move-s", type=float, default=2.0)
 
 
-DESCRIPTION = "The coupled arm over the socket (issue 6): hover, track, payload, delay."
+DESCRIPTION = "The coupled arm over the socket: hover, track, payload, delay."
 
 
 def add_parser(

@@ -10,6 +10,17 @@ from ..loop import Trace
 
 DIVERGED_FACTOR = 4.0
 """An error this many times the step is a loop that has gone unstable."""
+DECAY_FACTOR = 0.9
+"""A stable loop's typical error shrinks by more than this over the second half of a run.
+
+An unstable loop's oscillation grows until the effort limit clips it, and then it keeps a
+constant envelope: "the last quarter is larger than the second" is a coin toss there (and
+jitter tosses it in realtime). Requiring a decay flags the clipped oscillation too, and
+still passes a stable loop near its ceiling (ρ = 0.999 per tick shrinks the error to 0.67
+over 400 ticks). The typical error is the median |error| of each quarter, not its peak: a
+burst of late ticks on a loaded host re-excites a stable loop briefly, which moves a peak
+(measured: 1.66× in a realtime run whose median shrank to 0.36×) but not a median.
+"""
 
 
 def settling_time(t: np.ndarray, error: np.ndarray, step: float, frac: float = 0.01) -> float:
@@ -34,12 +45,25 @@ def step_figures(trace: Trace, step: float, joint: int = 0) -> dict[str, float |
 
 
 def diverged(trace: Trace, step: float, joint: int = 0) -> bool:
-    """Unstable: an error state (limits), an error beyond 4× the step, or a growing envelope."""
+    """Unstable: an error state (limits), an error beyond 4× the step, or an error that does
+    not decay over the run's second half (growing, or held up by the effort limit)."""
     if trace.error_state != ErrorState.NONE:
         return True
     error = np.abs(trace.arrays()["q"][:, joint] - step)
     if error.max() > DIVERGED_FACTOR * abs(step):
         return True
     n = len(error)
-    second, last = error[n // 4 : n // 2].max(), error[3 * n // 4 :].max()
-    return bool(last > second and last > 0.01 * abs(step))
+    second, last = np.median(error[n // 4 : n // 2]), np.median(error[3 * n // 4 :])
+    return bool(last > DECAY_FACTOR * second and last > 0.01 * abs(step))
+
+
+def host_timing(trace: Trace) -> dict[str, float | int]:
+    """How well the host kept its period: what to check before trusting a realtime figure."""
+    late = np.asarray(trace.lateness_ms) if len(trace) else np.zeros(1)
+    return {
+        "deadline_misses": trace.deadline_misses,
+        "stale_ticks": trace.stale_ticks,
+        "lateness_ms_p50": float(np.percentile(late, 50)),
+        "lateness_ms_p99": float(np.percentile(late, 99)),
+        "lateness_ms_max": float(late.max()),
+    }

@@ -24,9 +24,15 @@ class Session:
 
     @classmethod
     async def open(
-        cls, host: str, lab_host: str, lab_port: int, clock: str, rate_hz: float = 100.0
+        cls,
+        host: str,
+        lab_host: str,
+        lab_port: int,
+        clock: str,
+        rate_hz: float = 100.0,
+        lab_token: str | None = None,
     ) -> Session:
-        lab = await LabClient(lab_host, lab_port).connect()
+        lab = await LabClient(lab_host, lab_port, token=lab_token).connect()
         status = await lab.status()
         if status["clock"] != clock:
             await lab.close()
@@ -61,8 +67,10 @@ class Session:
             np.asarray(K, dtype=float), reference=step, delay_ticks=delay_ticks
         )
         lab = self.lab if self.clock == "virtual" else None
+        target = np.zeros(7)
+        target[controller.joint] = step  # the other joints are not regulated (zero effort)
         trace = await HostLoop(
-            self.driver, controller, self.rate_hz, lab=lab, reference=lambda t: np.full(7, step)
+            self.driver, controller, self.rate_hz, lab=lab, reference=lambda t: target
         ).run(steps)
         if trace.error_state != ErrorState.NONE:
             await self.driver.clear_error()

@@ -74,6 +74,7 @@ async def run_sweep(
         if on_trace:
             on_trace(f"R={r:g}/step", trace)
         figures = step_figures(trace, settings.step)
+        timing = _timing(trace)
         critical = None
         delay_ms = settings.delay_step_ms
         while delay_ms <= settings.max_delay_ms:
@@ -81,6 +82,7 @@ async def run_sweep(
                 progress(f"R = {r:g}: uplink delay {delay_ms:.0f} ms")
             steps = round(settings.delay_seconds * settings.rate_hz)
             trace = await session.step_response(K, settings.step, steps, uplink_delay_ms=delay_ms)
+            timing = _timing(trace, timing)
             if diverged(trace, settings.step):
                 critical = delay_ms
                 if on_trace:
@@ -98,6 +100,7 @@ async def run_sweep(
                 "zeta": d["zeta"],
                 "critical_delay_ms": critical,
                 "critical_delay_ms_analytic": d["critical_delay_ms_analytic"],
+                "host_timing": timing,
             }
         )
     return {
@@ -107,6 +110,17 @@ async def run_sweep(
         "step_rad": settings.step,
         "Q": np.diag([1 / settings.q_tol**2, 1 / settings.v_tol**2]).tolist(),
         "rows": rows,
+    }
+
+
+def _timing(trace: Trace, so_far: dict[str, Any] | None = None) -> dict[str, Any]:
+    """How well the host kept its period over a row's runs (realtime figures need it)."""
+    late = max(trace.lateness_ms, default=0.0)
+    before = so_far or {"deadline_misses": 0, "stale_ticks": 0, "max_lateness_ms": 0.0}
+    return {
+        "deadline_misses": before["deadline_misses"] + trace.deadline_misses,
+        "stale_ticks": before["stale_ticks"] + trace.stale_ticks,
+        "max_lateness_ms": max(before["max_lateness_ms"], late),
     }
 
 
@@ -131,5 +145,12 @@ def format_table(result: dict[str, Any]) -> str:
             f"{row['R']:>10.7g}  ({k[0]:6.1f}, {k[1]:5.1f})  {row['settle_s']:6.2f}s  "
             f"{row['peak_u']:7.1f}  {row['wn_rad_s']:6.1f}  {row['zeta']:5.2f}  "
             f"{crit:>11}  {ana:>8}"
+        )
+    starved = [row for row in result["rows"] if row.get("host_timing", {}).get("deadline_misses")]
+    for row in starved:
+        t = row["host_timing"]
+        lines.append(
+            f"  R = {row['R']:g}: {t['deadline_misses']} deadline misses, {t['stale_ticks']} "
+            f"stale ticks, lateness up to {t['max_lateness_ms']:.1f} ms (host timing)"
         )
     return "\n".join(lines)

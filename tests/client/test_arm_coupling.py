@@ -1,4 +1,4 @@
-"""Where the LQR's coupling comes from: M(q*)'s off-diagonal entries (issue 6, acceptance 1)."""
+"""Where the LQR's coupling comes from: M(q*)'s off-diagonal entries."""
 
 from __future__ import annotations
 

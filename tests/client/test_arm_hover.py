@@ -1,6 +1,6 @@
 """`arm hover` over UDP in virtual time: the 6×12 LQR and six PD loops against a shoulder step.
 
-Acceptance 2 of issue 6, as measured (docs/arm-control.md explains it with these numbers): the
+The hover result, as measured (docs/arm-control.md explains it with these numbers): the
 LQR holds the shoulder at least as tightly, but its peak error on the *other* joints is not
 lower — its cost spends the wrist pitch's tolerance to help the shoulder, a static choice the
 linear model predicts, while the PD loops' coupling kick is transient and the plant's friction

@@ -1,4 +1,4 @@
-"""`arm payload` over UDP in virtual time: 0.2 → 0.5 kg mid-run (issue 6, acceptance 3)."""
+"""`arm payload` over UDP in virtual time: 0.2 → 0.5 kg mid-run."""
 
 from __future__ import annotations
 

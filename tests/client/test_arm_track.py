@@ -1,4 +1,4 @@
-"""`arm track` over UDP in virtual time: the quintic, five ways (issue 6, acceptance 4)."""
+"""`arm track` over UDP in virtual time: the quintic, five ways."""
 
 from __future__ import annotations
 

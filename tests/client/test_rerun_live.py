@@ -1,0 +1,155 @@
+"""Live rerun targets: a served stream reaches a viewer started after the run; `connect` delivers.
+
+The viewer is rerun's headless stand-in, `rerun --save FILE [URL]`, which writes what it
+receives (facts sheet §3); the file has no footer while it runs, so it is read as a stream.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import warnings
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from client.traces import GROUPS, rerun_cli
+
+rerun_chunk = pytest.importorskip("rerun.chunk")
+
+Emulator = Callable[..., Any]
+"""`lone_emulator`: `async with lone_emulator(*flags) as daemon`."""
+VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")
+TICKS = 300
+"""The bryson experiment's one step response: 3 s at 100 Hz."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def target(daemon: Any) -> list[str]:
+    host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
+    return ["--host", host, "--lab-host", lab_host, "--lab-port", str(lab_port)]
+
+
+def rows_per_signal(path: Path) -> dict[str, int]:
+    """Rows of every /signals entity over the recordings of runs (not the server's own)."""
+    if not path.exists():
+        return {}
+    counts: dict[str, int] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer": the stand-in is still writing
+        try:
+            reader = rerun_chunk.RrdReader(str(path))
+            for store in reader.recordings():
+                chunks = reader.stream(store=store).filter(content="/signals/**", is_static=False)
+                for chunk in chunks.to_chunks():
+                    counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
+        except Exception:  # a half-written chunk at the end of the file: read again later
+            return {}
+    return counts
+
+
+async def until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+    """Poll a condition another process makes true (no event crosses the process boundary)."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while not condition():
+        if loop.time() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        await asyncio.sleep(0.05)
+
+
+def complete(path: Path) -> bool:
+    counts = rows_per_signal(path)
+    return all(counts.get(f"/signals/{group}", 0) == TICKS for group in GROUPS)
+
+
+@contextlib.asynccontextmanager
+async def stand_in(*args: str) -> AsyncIterator[subprocess.Popen[bytes]]:
+    """The headless viewer stand-in, in its own process group (the CLI wraps a binary)."""
+    proc = subprocess.Popen(
+        [*rerun_cli(), *args],
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        yield proc
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGINT)
+        try:
+            await asyncio.to_thread(proc.wait, 10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+async def test_served_history_reaches_a_viewer_started_after_the_run(
+    lone_emulator: Emulator, tmp_path: Path
+) -> None:
+    port = free_port()
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    pulled = tmp_path / "pulled.rrd"
+    async with lone_emulator(*VIRTUAL) as daemon:
+        cli = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "client", "bryson", *target(daemon), "--rerun", f"serve:{port}",
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        )  # fmt: skip
+        assert cli.stdout is not None
+        try:
+            while not (line := await asyncio.wait_for(cli.stdout.readline(), 60)).startswith(
+                b"traces:"
+            ):
+                assert line, "the experiment ended without reporting its traces"
+            assert url.encode() in line
+            # The run is over and logged; only now does a viewer appear.
+            async with stand_in("--save", str(pulled), "--port", str(free_port()), url):
+                await until(lambda: complete(pulled), 30, "the history in the late viewer")
+        finally:
+            if cli.returncode is None:
+                cli.send_signal(signal.SIGINT)
+            rc = await asyncio.wait_for(cli.wait(), 10)
+    assert rc == 0
+    assert rows_per_signal(pulled)["/signals/position"] == TICKS
+
+
+async def test_connect_delivers_to_a_listening_viewer(
+    lone_emulator: Emulator, tmp_path: Path
+) -> None:
+    port = free_port()
+    live = tmp_path / "live.rrd"
+
+    def listening() -> bool:
+        with socket.socket() as s:
+            return s.connect_ex(("127.0.0.1", port)) == 0
+
+    async with stand_in("--save", str(live), "--port", str(port)):
+        await until(listening, 30, "the stand-in viewer's port")
+        async with lone_emulator(*VIRTUAL) as daemon:
+            await asyncio.to_thread(
+                _cli,
+                [
+                    "bryson",
+                    *target(daemon),
+                    "--rerun",
+                    f"connect:rerun+http://127.0.0.1:{port}/proxy",
+                ],
+            )
+        await until(lambda: complete(live), 30, "the run in the viewer")
+
+
+def _cli(argv: list[str]) -> None:
+    from client.__main__ import main
+
+    main(argv)
