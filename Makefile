@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-arm test lint bench soak clean driver-venvs
+.PHONY: demo demo-arm test lint bench soak fuzz clean driver-venvs
 
 # The vendor driver of older firmware lines, one environment each (a Python environment holds
 # one trossen_arm), for the interop battery against --firmware-version 1.9 / 1.10. x86_64 only.
@@ -40,6 +40,12 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m bench
+
+soak: $(STAMP)
+	$(PY) -m soak
+
+fuzz: $(STAMP)
+	$(PY) -m soak --only fuzz engine
 
 clean:
 	rm -rf $(VENV) .venv-driver-* bench/.venv-sim .pytest_cache .mypy_cache .ruff_cache

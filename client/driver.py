@@ -166,15 +166,20 @@ class ArmDriver:
         if self._writer is None or self._reader is None:
             raise ConnectionLost("not connected")
         async with self._tcp_lock:
-            self._writer.write(frame(encode_tcp_request(request)))
-            await self._writer.drain()
-            while True:
-                chunk = await asyncio.wait_for(self._reader.read(4096), self.timeout_s)
-                if not chunk:
-                    raise ConnectionLost(f"controller {self.host} closed the configuration channel")
-                payloads = list(self._frames.feed(chunk))
-                if payloads:
-                    return decode_tcp_reply(request, payloads[0])
+            try:
+                self._writer.write(frame(encode_tcp_request(request)))
+                await self._writer.drain()
+                while True:
+                    chunk = await asyncio.wait_for(self._reader.read(4096), self.timeout_s)
+                    if not chunk:
+                        raise ConnectionLost(
+                            f"controller {self.host} closed the configuration channel"
+                        )
+                    payloads = list(self._frames.feed(chunk))
+                    if payloads:
+                        return decode_tcp_reply(request, payloads[0])
+            except OSError as exc:  # reset, refused, broken pipe: all one thing to the caller
+                raise ConnectionLost(f"controller {self.host}: {exc}") from exc
 
     async def get(self, address: ConfigurationAddress) -> Any:
         reply = await self.request(GetConfigurationRequest(address))

@@ -103,6 +103,9 @@ class HostLoop:
     """Optional reference signal recorded beside the state (the controller owns its use)."""
     on_tick: Callable[[int, Trace], None] | None = None
     stop_on_error: bool = True
+    max_stale_s: float = 0.5
+    """No new output for this long: the controller is gone (ConnectionLost, trace attached)."""
+    _stale_run: int = field(default=0, init=False, repr=False)
 
     @property
     def period_s(self) -> float:
@@ -110,6 +113,7 @@ class HostLoop:
 
     async def run(self, steps: int) -> Trace:
         self.controller.reset()
+        self._stale_run = 0
         trace = Trace(self.rate_hz)
         if self.lab is not None:
             await self._run_virtual(steps, trace)
@@ -146,8 +150,8 @@ class HostLoop:
         driver = self.driver
         driver.drain()
         driver.forget_in_flight()
-        driver.poll()
         for _ in range(1000):
+            driver.poll()  # again each period: one lost poll must not stall the start
             if self.lab is not None:
                 await self.lab.advance(0.0, expect_inputs=driver.stats.sent)
             else:
@@ -169,6 +173,16 @@ class HostLoop:
             raise RuntimeError("no output from the controller yet")
         if newest is last:
             trace.stale_ticks += 1
+            self._stale_run += 1
+            if self._stale_run * self.period_s > self.max_stale_s:
+                lost = ConnectionLost(
+                    f"no output from {self.driver.host} for {self._stale_run} host ticks "
+                    f"(from tick {k - self._stale_run + 1})"
+                )
+                lost.trace = trace  # type: ignore[attr-defined]  # what was recorded stays
+                raise lost
+        else:
+            self._stale_run = 0
         obs = _observation(k * self.period_s, newest.output)
         cmd = self.controller(obs)
         self.driver.send(cmd)

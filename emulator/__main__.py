@@ -38,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         logging.getLogger("emulator").error("cannot serve: %s", exc, extra={"event": "bind"})
         return 2
+    except KeyboardInterrupt:
+        pass  # a second SIGINT while the loop closes: the stop was already clean
     return 0
 
 

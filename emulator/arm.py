@@ -42,6 +42,8 @@ Datagram = tuple[bytes, Address]
 @dataclass
 class ArmCounters:
     udp_received: int = 0
+    udp_from_endpoint: int = 0
+    """What the lockstep barrier counts: a stranger's datagrams must not release it."""
     udp_sent: int = 0
     udp_foreign: int = 0
     """Datagrams from an endpoint other than the handshake's: dropped, never seen by firmware."""
@@ -126,6 +128,8 @@ class Arm:
     def udp_datagram(self, data: bytes, source: Address, now: float) -> list[Datagram]:
         """A datagram arrived at the daemon; it enters the uplink. Returns what is due now."""
         self.counters.udp_received += 1
+        if source == self.endpoint:
+            self.counters.udp_from_endpoint += 1
         for entry in self.uplink.submit((data, source), now):
             if self.on_uplink is not None:
                 self.on_uplink(entry)

@@ -377,6 +377,9 @@ class Firmware:
         for address, value in self.eeprom.items():
             self.config.set_value(address, value)
         self.dynamics: Dynamics = self._dynamics_factory(self.config.desc)
+        rebuild = getattr(self.plant, "rebuild", None)
+        if rebuild is not None and getattr(self.plant, "description", None) is not self.boot:
+            rebuild(self.config.desc)  # a reboot restores the boot body too, not only its data
         self.error_state = ErrorState.NONE
         self.latched = [JointInput.idle() for _ in range(NUM_JOINTS)]
         self.output_id = 0

@@ -244,7 +244,7 @@ class _UdpEndpoint:
         self.sock.bind((arm.ip, port))
         self.send_dropped = 0
 
-    def drain(self, limit: int = 1 << 16) -> int:
+    def drain(self, limit: int = 4096) -> int:
         """Handle the datagrams already queued (at most `limit`); returns how many."""
         count = 0
         while count < limit:
@@ -477,10 +477,20 @@ class Daemon:
         if task is not None:
             self._tcp_clients.add(task)
         decoder = FrameDecoder()
+        frame_started: float | None = None
         udp = self._udp.get(arm.ip)
         try:
             while True:
-                timeout = SLOW_FRAME_S if decoder.pending else None
+                if not decoder.pending:
+                    frame_started = None
+                elif frame_started is None:
+                    frame_started = monotonic()
+                # The bound is on the frame, not on each read: a trickle cannot hold it open.
+                timeout = (
+                    None
+                    if frame_started is None
+                    else max(0.0, SLOW_FRAME_S - (monotonic() - frame_started))
+                )
                 try:
                     chunk = await asyncio.wait_for(reader.read(4096), timeout)
                 except TimeoutError:
@@ -684,13 +694,14 @@ class Daemon:
         async with self._advance_lock:
             if request.expect_inputs is not None:
                 deadline = asyncio.get_running_loop().time() + BARRIER_TIMEOUT_S
-                while arm.counters.udp_received < request.expect_inputs:
+                while arm.counters.udp_from_endpoint < request.expect_inputs:
                     self._arrivals.clear()
                     remaining = deadline - asyncio.get_running_loop().time()
                     if remaining <= 0:
                         raise ProtocolError(
                             f"advance: expected {request.expect_inputs} real-time datagrams, "
-                            f"received {arm.counters.udp_received} within {BARRIER_TIMEOUT_S:.0f} s"
+                            f"received {arm.counters.udp_from_endpoint} from the driver's "
+                            f"endpoint within {BARRIER_TIMEOUT_S:.0f} s"
                         )
                     with contextlib.suppress(asyncio.TimeoutError):
                         await asyncio.wait_for(self._arrivals.wait(), remaining)

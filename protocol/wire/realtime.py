@@ -24,6 +24,7 @@ _HEADER = struct.Struct("<BI4xQ")  # error state, output id, padding, timestamp 
 _JOINT_OUTPUT = struct.Struct("<6f")
 
 ZERO_PAD = b"\0\0\0"
+FLT_MAX = 3.4028234663852886e38
 
 
 def robot_input_size(num_joints: int = NUM_JOINTS) -> int:
@@ -195,9 +196,15 @@ def encode_output_header(error_state: ErrorState, output_id: int, timestamp_us: 
     return _HEADER.pack(error_state, output_id, timestamp_us)
 
 
+def _f32(x: float) -> float:
+    """A finite double beyond float32's range becomes ±inf (struct would raise)."""
+    return x if -FLT_MAX <= x <= FLT_MAX or x != x else math.copysign(math.inf, x)
+
+
 def encode_joint_outputs(joints: tuple[JointOutput, ...]) -> bytes:
-    return b"".join(
-        _JOINT_OUTPUT.pack(
+    out = []
+    for j in joints:
+        values = (
             j.position,
             j.velocity,
             j.effort,
@@ -205,22 +212,16 @@ def encode_joint_outputs(joints: tuple[JointOutput, ...]) -> bytes:
             j.rotor_temperature,
             j.driver_temperature,
         )
-        for j in joints
-    )
+        try:
+            out.append(_JOINT_OUTPUT.pack(*values))
+        except OverflowError:
+            out.append(_JOINT_OUTPUT.pack(*map(_f32, values)))
+    return b"".join(out)
 
 
 def encode_robot_output(output: RobotOutput) -> bytes:
-    return _HEADER.pack(output.error_state, output.output_id, output.timestamp_us) + b"".join(
-        _JOINT_OUTPUT.pack(
-            j.position,
-            j.velocity,
-            j.effort,
-            j.external_effort,
-            j.rotor_temperature,
-            j.driver_temperature,
-        )
-        for j in output.joints
-    )
+    header = encode_output_header(output.error_state, output.output_id, output.timestamp_us)
+    return header + encode_joint_outputs(output.joints)
 
 
 def decode_robot_output(datagram: bytes, num_joints: int = NUM_JOINTS) -> RobotOutput:

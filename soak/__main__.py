@@ -1,0 +1,509 @@
+"""`python -m soak`: the long hardening run; prints one table, writes JSON.
+
+Phases (`--only` / `--skip` by name): `fuzz` (atheris, ≥ 1 000 000 inputs per decoder),
+`engine` (the seeded mutation engine, as a cross-check), `blackbox` (≥ 100 000 datagrams,
+mutated frames and lab messages to live daemons, both plants), `flood` (20 000 datagrams/s
+for 10 s of garbage, of well-formed and of spoofed inputs, and an unpaced burst, while the
+lesson's host loop regulates; a second TCP client), `bounds` (stalled and trickled frames at
+the real 10 s bound, oversized frames, a lab message over 1 MiB) and `faults` (client killed
+mid-move, emulator killed and restarted, lab token rules, disk full). `--quick` runs every
+phase with small counts (a smoke test of the soak itself).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .daemon import REPO, launch, load, shutdown
+
+RESULTS = REPO / "soak" / "results"
+PHASES = ("fuzz", "engine", "blackbox", "flood", "bounds", "faults")
+Row = dict[str, Any]
+
+
+def _row(attack: str, **cells: Any) -> Row:
+    return {"attack": attack, **cells}
+
+
+# --- phases -----------------------------------------------------------------------------------
+
+
+def phase_fuzz(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
+    from fuzz.runner import atheris_available, run_many
+    from fuzz.targets import TARGETS
+
+    missing = atheris_available()
+    if missing is not None:
+        out["fuzz"] = {"skipped": missing}
+        return [_row("atheris (all decoders)", notes=f"skipped: {missing}")]
+    work = Path(tempfile.mkdtemp(prefix="soak-fuzz-"))
+    started = load()
+    results = run_many(
+        list(TARGETS), args.fuzz_inputs, work, parallel=args.parallel, max_seconds=args.fuzz_seconds
+    )
+    out["fuzz"] = {"workdir": str(work), "load": f"{started} → {load()}"}
+    rows = []
+    for target, r in results.items():
+        out["fuzz"][target] = r.as_dict()
+        family = f", min/kind {min(r.selectors.values())}" if len(r.selectors) > 1 else ""
+        rows.append(
+            _row(
+                f"atheris {target}",
+                inputs=r.inputs,
+                crashes=len(r.crashes),
+                hangs=len(r.hangs) + (r.error is not None),
+                notes=f"cov {r.coverage}, corpus {r.corpus}, {r.seconds:.0f} s"
+                f", {r.inputs / max(r.seconds, 1e-9):.0f}/s{family}"
+                + (f"; ERROR {r.error[:60]}" if r.error else ""),
+            )
+        )
+    return rows
+
+
+def phase_engine(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
+    from fuzz import engine
+    from fuzz.seeds import read_corpus
+    from fuzz.targets import TARGETS
+
+    rows = []
+    out["engine"] = {}
+    for target in TARGETS:
+        r = engine.run(target, read_corpus(target), args.engine_inputs, seed=20261212)
+        out["engine"][target] = r.as_dict()
+        rows.append(
+            _row(
+                f"mutation engine {target}",
+                inputs=r.inputs,
+                crashes=r.crashes,
+                hangs=r.hangs,
+                notes=f"{r.seconds:.0f} s, slowest input {r.slowest_s * 1e3:.0f} ms",
+            )
+        )
+    return rows
+
+
+def phase_blackbox(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
+    from .blackbox import run_blackbox
+
+    rows = []
+    out["blackbox"] = {}
+    for plant in ("double-integrator", "wxai"):
+        os.environ["PYTHONFAULTHANDLER"] = "1"  # a hung daemon dumps its stack on SIGABRT
+        emu = launch("--plant", plant)
+        started = load()
+        try:
+            r = run_blackbox(
+                emu,
+                plant,
+                datagrams=args.datagrams,
+                frames=args.frames,
+                lab=args.lab_messages,
+                batches=args.batches,
+                max_seconds=args.blackbox_seconds,
+            )
+            alive = emu.alive
+        finally:
+            errors = _tracebacks(emu.log_text())
+            stack = _stop_or_dump(emu)
+        d = r.as_dict()
+        d["load"] = f"{started} → {load()}"
+        d["hung_daemon_stack"] = stack
+        d["handler_exceptions"] = len(errors)
+        d["daemon_tracebacks"] = errors[:3]
+        out["blackbox"][plant] = d
+        c = d["finding_counts"]
+        rows.append(
+            _row(
+                f"black box {plant}",
+                inputs=r.inputs,
+                crashes=r.crashes + (not alive and not r.crashes) + len(errors),
+                hangs=r.hangs,
+                wrong_source=c["answered_stranger"],
+                notes=f"handler exceptions {len(errors)} (daemon alive {alive}); "
+                f"{r.udp_endpoint} endpoint + {r.udp_foreign} stranger datagrams, "
+                f"{r.tcp_frames} frames, {r.lab_messages} lab; {r.batches} batches"
+                f"; dropped {c['dropped']}, stalls {c['stall']}, legit probes failed "
+                f"{c['legit_failed']}"
+                f"; {r.seconds:.0f} s",
+            )
+        )
+    return rows
+
+
+def _tracebacks(log: str) -> list[str]:
+    """Exceptions the daemon logged (asyncio's 'Exception in callback', the lab's 'lab_bug'):
+    a handler that crashed while the daemon lived on."""
+    return [
+        line[-3000:]
+        for line in log.splitlines()
+        if "Exception in callback" in line
+        or "exception was never retrieved" in line
+        or '"lab_bug"' in line
+        or "Unhandled exception in client_connected_cb" in line
+    ]
+
+
+def _stop_or_dump(emu: Any) -> str | None:
+    """Stop a daemon; if it ignores SIGINT (a hang), SIGABRT it for faulthandler's stack."""
+    import signal
+
+    if not emu.alive:
+        return None
+    try:
+        shutdown(emu)
+        return None
+    except AssertionError:
+        pass
+    if emu.alive:
+        os.kill(emu.process.pid, signal.SIGABRT)
+        time.sleep(1.0)
+    from .daemon import kill
+
+    kill(emu)
+    lines = emu.log_text().splitlines()
+    start = next((i for i, line in enumerate(lines) if "Fatal Python error" in line), None)
+    return "\n".join(lines[start : start + 20]) if start is not None else None
+
+
+def phase_flood(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
+    from .flood import HOST_TICK_S, LegitClient, attack, second_client
+
+    emu = launch("--plant", "double-integrator")
+    seconds, rate = str(args.flood_seconds), str(args.flood_rate)
+    runs = max(1, math.floor(args.flood_seconds / 1.8))
+
+    async def scenario() -> dict[str, Any]:
+        async with LegitClient(emu) as client:
+            await client.step()  # warm-up
+            res: dict[str, Any] = {"undisturbed": await attack(client, "undisturbed", 5)}
+            endpoint = (await client.arm_status())["arms"][0]["endpoint"]
+            flood = ["--ip", emu.ip, "--rate", rate, "--seconds", seconds]
+            res["garbage"] = await attack(client, "garbage", runs, [*flood, "--kind", "garbage"])
+            res["wellformed"] = await attack(
+                client, "well-formed", runs, [*flood, "--kind", "wellformed"]
+            )
+            spoof = ["--bind-ip", "127.0.0.254", "--bind-port", str(endpoint[1])]
+            res["spoofed"] = await attack(
+                client, "spoofed well-formed", runs, [*flood, "--kind", "wellformed", *spoof]
+            )
+            burst = ["--ip", emu.ip, "--seconds", str(args.burst_seconds), "--kind", "burst"]
+            res["burst"] = await attack(client, "unpaced burst", 1, burst)
+            res["undisturbed_after"] = await attack(client, "undisturbed (after)", 3)
+            res["second"] = await second_client(client)
+            return res
+
+    try:
+        res = asyncio.run(scenario())
+    finally:
+        shutdown(emu)
+    base = res["undisturbed"]
+    base_settles = [r.settle_s for r in base.runs]
+    base_median = statistics.median(base_settles)
+    out["flood"] = {k: (v.as_dict() if hasattr(v, "as_dict") else v) for k, v in res.items()}
+    rows = []
+    for key in ("undisturbed", "garbage", "wellformed", "spoofed", "burst", "undisturbed_after"):
+        r = res[key]
+        settle = r.settle_s
+        delta = None if settle is None else settle - base_median
+        lost = r.legit_sent - r.endpoint_datagrams
+        sent = r.flood["sent"] if r.flood else 0
+        verdict = (
+            "within 1 tick"
+            if delta is not None and abs(delta) <= HOST_TICK_S + 1e-9
+            else "NOT within 1 tick"
+        )
+        rows.append(
+            _row(
+                f"flood: {r.name}",
+                inputs=sent or None,
+                crashes=0,
+                hangs=0,
+                wrong_source=r.wrong_source_accepted,
+                missed=f"{r.missed_ticks}/{r.ticks}",
+                settle=settle,
+                delta=delta,
+                notes=(f"{(r.flood or {}).get('rate', 0):.0f}/s, " if r.flood else "")
+                + f"runs {[round(x.settle_s, 2) for x in r.runs]}"
+                + (
+                    f", {verdict}"
+                    if key != "undisturbed"
+                    else f", spread {max(base_settles) - min(base_settles):.2f} s"
+                )
+                + f"; stale ticks {r.stale_pct:.0f}%"
+                + f"; stranger counted {r.foreign_counted}, client lost {lost}/{r.legit_sent}"
+                + f", joints 1-6 moved {r.others_moved:g}; load {r.load}",
+            )
+        )
+    second = res["second"]
+    rows.append(
+        _row(
+            "second TCP client",
+            inputs=1,
+            crashes=0,
+            hangs=0,
+            wrong_source=0 if second["endpoint_kept"] else 1,
+            settle=second["first_client_settle_s"],
+            notes=f"{second['outcome'][:70]}; tcp_refused +{second['tcp_refused']}",
+        )
+    )
+    return rows
+
+
+def phase_bounds(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
+    from . import bounds
+
+    a = launch("--plant", "double-integrator")
+    b = launch("--plant", "double-integrator")
+    res: dict[str, Any] = {}
+    try:
+        trickle = threading.Thread(
+            target=lambda: res.__setitem__(
+                "trickle", bounds.trickled_frame(b, args.trickle_every_s, args.trickle_hold_s)
+            )
+        )
+        trickle.start()
+        res["stall"] = bounds.stalled_frame(a)
+        res["oversized"] = bounds.oversized(a)
+        res["lab"] = bounds.lab_oversized(a)
+        trickle.join()
+    finally:
+        shutdown(a)
+        shutdown(b)
+    out["bounds"] = res
+    s, t, o, lab = res["stall"], res["trickle"], res["oversized"], res["lab"]
+    return [
+        _row(
+            "slow-loris: stalled frame",
+            inputs=1,
+            crashes=0,
+            hangs=0,
+            notes=f"closed after {s['closed_after_s']:.1f} s; a driver meanwhile: "
+            f"{s['legit_driver_during'][:40]}; after: {s['legit_driver_after']}",
+        ),
+        _row(
+            "slow-loris: trickled frame",
+            inputs=t["bytes_trickled"],
+            crashes=0,
+            hangs=int(not t["closed"]),
+            notes=f"{'closed' if t['closed'] else 'STILL OPEN'} after {t['held_s']:.0f} s "
+            f"(1 byte/{args.trickle_every_s:g} s); the slot stays taken",
+        ),
+        _row(
+            "oversized TCP frames",
+            inputs=3,
+            crashes=0,
+            hangs=0,
+            notes=f"4097 closed {o['prefix_4097_closed']}, 65535 closed "
+            f"{o['prefix_65535_closed']}, 4096 answered {o['largest_frame_reply']}",
+        ),
+        _row(
+            "lab message > 1 MiB",
+            inputs=2,
+            crashes=0,
+            hangs=0,
+            notes=f"refused ({'larger than' in lab['reply']}) and closed ({lab['closed']}); "
+            f"900 kB answered {lab['legal_900k_answered']}",
+        ),
+    ]
+
+
+def phase_faults(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
+    from . import faults
+
+    res: dict[str, Any] = {"client_killed": []}
+    rows = []
+    for driver, watchdog in (
+        ("armdriver", "hold"),
+        ("armdriver", "idle"),
+        ("armdriver", "error"),
+        ("vendor", "hold"),
+    ):
+        try:
+            k = faults.client_killed(driver, watchdog, watchdog_ms=400.0, freeze_s=0.9)
+        except Exception as exc:
+            k = {"driver": driver, "watchdog": watchdog, "error": f"{type(exc).__name__}: {exc}"}
+        res["client_killed"].append(k)
+        if "error" in k:
+            rows.append(_row(f"client killed ({driver}, {watchdog})", notes=k["error"][:100]))
+            continue
+        f, d = k["frozen"], k["killed"]
+        rows.append(
+            _row(
+                f"client killed ({driver}, {watchdog})",
+                crashes=0,
+                hangs=0,
+                notes=f"frozen: {f['effective_mode']}, {f['error_state']}, moved "
+                f"{f['q0_moved_rad']:.3f} rad; killed: {'/'.join(d['modes'])} after "
+                f"{d['seconds_to_notice'] * 1e3:.0f} ms, endpoint {d['endpoint']}",
+            )
+        )
+    r = faults.emulator_restart()
+    res["restart"] = r
+    gap = r["gaps"][0] if r["gaps"] else None
+    rows.append(
+        _row(
+            "emulator killed + restarted",
+            crashes=0,
+            hangs=0,
+            notes=(gap["message"][:120] if gap else "NO GAP REPORTED")
+            + f"; {r['ticks_before_kill']}/{r['expected_ticks_before_kill']:.0f} ticks kept",
+        )
+    )
+    lab = faults.lab_rules()
+    res["lab"] = lab
+    rows.append(
+        _row(
+            "lab token / bind rules",
+            notes=f"0.0.0.0 w/o token: exit {lab['no_token']['exit_code']}; missing/wrong/right"
+            f" token: {[v[0] for v in lab['with_token'].values()]}",
+        )
+    )
+    why = faults.can_mount()
+    if why is None:
+        d = faults.disk_full_isolated(close_timeout_s=10.0)
+        res["disk_full"] = d
+        kept = d["recordings_in_target"]
+        kept_text = kept if isinstance(kept, str) else f"{len(kept)} recordings"
+        rows.append(
+            _row(
+                "disk full (280 KiB tmpfs)",
+                settle=statistics.median(d["settle_s"]),
+                hangs=int(not d["exited"]),
+                notes=f"{len(d['settle_s'])} runs kept controlling; close {d['close'][:28]}…; "
+                f"target: {kept_text}; process exit {'ok' if d['exited'] else 'BLOCKED'}",
+            )
+        )
+    else:
+        rows.append(_row("disk full", notes=f"skipped: {why}"))
+    out["faults"] = res
+    return rows
+
+
+RUNNERS: dict[str, Callable[[argparse.Namespace, dict[str, Any]], list[Row]]] = {
+    "fuzz": phase_fuzz,
+    "engine": phase_engine,
+    "blackbox": phase_blackbox,
+    "flood": phase_flood,
+    "bounds": phase_bounds,
+    "faults": phase_faults,
+}
+
+
+# --- the table ----------------------------------------------------------------------------------
+
+
+def _cell(value: Any, fmt: str = "{}") -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "inf"
+    return fmt.format(value)
+
+
+def format_table(rows: list[Row]) -> str:
+    head = (
+        f"{'attack':<38} {'inputs':>9} {'crash':>5} {'hang':>4} {'wrong src':>9} "
+        f"{'missed ticks':>12} {'settle':>7} {'Δ':>6}  notes"
+    )
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(
+            f"{r['attack']:<38} {_cell(r.get('inputs'), '{:,}'):>9} {_cell(r.get('crashes')):>5} "
+            f"{_cell(r.get('hangs')):>4} {_cell(r.get('wrong_source')):>9} "
+            f"{_cell(r.get('missed')):>12} {_cell(r.get('settle'), '{:.2f}s'):>7} "
+            f"{_cell(r.get('delta'), '{:+.2f}'):>6}  {r.get('notes', '')}"
+        )
+    return "\n".join(lines)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m soak", description=__doc__)
+    p.add_argument("--only", nargs="+", choices=PHASES)
+    p.add_argument("--skip", nargs="+", choices=PHASES, default=[])
+    p.add_argument("--quick", action="store_true", help="small counts: a smoke test of the soak")
+    p.add_argument("--fuzz-inputs", type=int, default=1_000_000, help="per decoder")
+    p.add_argument("--fuzz-seconds", type=int, default=420, help="cap per campaign")
+    p.add_argument("--parallel", type=int, default=2, help="atheris campaigns at a time")
+    p.add_argument("--engine-inputs", type=int, default=100_000, help="per decoder")
+    p.add_argument("--datagrams", type=int, default=100_000, help="per plant, from the endpoint")
+    p.add_argument("--frames", type=int, default=20_000, help="configuration frames per plant")
+    p.add_argument("--lab-messages", type=int, default=2_000, help="per plant")
+    p.add_argument("--batches", type=int, default=40)
+    p.add_argument("--blackbox-seconds", type=float, default=240.0, help="cap per plant")
+    p.add_argument("--flood-rate", type=float, default=20_000.0)
+    p.add_argument("--flood-seconds", type=float, default=10.0)
+    p.add_argument("--burst-seconds", type=float, default=3.0)
+    p.add_argument("--trickle-every-s", type=float, default=4.0)
+    p.add_argument("--trickle-hold-s", type=float, default=24.0)
+    p.add_argument("--json", type=Path, help=f"default: {RESULTS}/soak-<time>.json")
+    return p
+
+
+def quick(args: argparse.Namespace) -> None:
+    args.fuzz_inputs, args.fuzz_seconds, args.engine_inputs = 20_000, 60, 5_000
+    args.datagrams, args.frames, args.lab_messages, args.batches = 3_000, 600, 200, 5
+    args.flood_seconds, args.burst_seconds = 3.0, 1.0
+    args.trickle_every_s, args.trickle_hold_s = 2.0, 6.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    if args.quick:
+        quick(args)
+    phases = [p for p in (args.only or PHASES) if p not in args.skip]
+    out: dict[str, Any] = {
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "argv": sys.argv[1:] if argv is None else argv,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+        },
+        "phases": {},
+    }
+    rows: list[Row] = []
+    t_all = time.monotonic()
+    for name in phases:
+        t0, started = time.monotonic(), load()
+        print(f"soak: {name} (load {started}) …", file=sys.stderr, flush=True)
+        try:
+            phase_rows = RUNNERS[name](args, out)
+        except Exception as exc:  # a phase that breaks is a finding, and the others still run
+            phase_rows = [
+                _row(f"{name} (phase failed)", notes=f"{type(exc).__name__}: {exc}"[:150])
+            ]
+            out.setdefault("errors", {})[name] = repr(exc)
+        rows.extend(phase_rows)
+        out["phases"][name] = {
+            "seconds": time.monotonic() - t0,
+            "load": f"{started} → {load()}",
+        }
+    out["seconds"] = time.monotonic() - t_all
+    out["rows"] = rows
+    table = format_table(rows)
+    out["table"] = table
+    path = args.json or RESULTS / f"soak-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1, default=str) + "\n")
+    print(table)
+    print(
+        f"\n{len(phases)} phases in {out['seconds'] / 60:.1f} min; load now {load()}; JSON: {path}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
