@@ -10,6 +10,8 @@ listens, so `connect` first checks that the port answers and drops the run if it
 
 from __future__ import annotations
 
+import contextlib
+import os
 import shutil
 import socket
 import subprocess
@@ -129,6 +131,9 @@ class TraceSink:
         self.experiment = experiment
         self.recorded: list[str] = []
         self.dropped: list[str] = []
+        self.saved: list[str] = []
+        """Runs already merged into the save: target (the rest are in flight or lost)."""
+        self.lost: list[str] = []
         self.cost = LoggingCost()
         kind, _, arg = (target or "").partition(":")
         if target is not None and kind not in ("save", "serve", "connect"):
@@ -214,6 +219,8 @@ class TraceSink:
                 rec.connect_grpc(self.url, default_blueprint=blueprint())
             log_trace(rec, trace, meta)
             rec.disconnect()
+            if self._tmp is not None:
+                self._fold(path)
         finally:
             with self._lock:
                 self.cost.runs += 1
@@ -244,14 +251,48 @@ class TraceSink:
         self._pool.shutdown(wait=False)
         if self._tmp is not None and self.target is not None:
             out = Path(self.target.partition(":")[2])
-            out.parent.mkdir(parents=True, exist_ok=True)
-            if self._files:
-                merge_rrd(self._files, out)
             shutil.rmtree(self._tmp, ignore_errors=True)
-            return str(out)
+            return str(out) if self.saved else None
         if self.kind == "connect" and self.dropped and len(self.dropped) == len(self.recorded):
             return None
         return self.url
+
+    def _fold(self, part: Path) -> None:
+        """Merge a finished run into the target at once (worker thread; never raises).
+
+        Each run lands in the target as it ends, written beside it and renamed, so a later
+        failure (a full disk) leaves every run recorded before it in place and never a
+        truncated file.
+        """
+        assert self.target is not None
+        out = Path(self.target.partition(":")[2])
+        partial = out.with_name(out.name + ".partial")
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            # The first run replaces whatever an earlier invocation left at the target.
+            merge_rrd([out, part] if self.saved and _readable(out) else [part], partial)
+            if not _readable(partial):
+                raise OSError(f"{partial} is incomplete")
+            os.replace(partial, out)
+            self.saved.append(part.stem)
+        except (OSError, subprocess.CalledProcessError) as exc:
+            with contextlib.suppress(OSError):
+                partial.unlink()
+            beside = out.with_name(f"{out.stem}.run{part.stem}.rrd")
+            try:  # a rename needs no space: a complete run is kept, named, beside the target
+                if _readable(part):
+                    shutil.move(part, beside)
+                    kept = f"kept as {beside}"
+                else:
+                    kept = "incomplete, dropped"
+            except OSError:
+                kept = "lost"
+            message = f"rerun: run {part.stem} not merged into {out} ({exc}); {kept}"
+            print(message, file=sys.stderr)
+            self.lost.append(message)
+        finally:
+            with contextlib.suppress(OSError):
+                part.unlink()
 
     def stop(self) -> None:
         """Shut the served stream down (its viewers lose the connection)."""
@@ -268,6 +309,18 @@ def _listening(url: str) -> bool:
         with socket.create_connection((host, port), timeout=PROBE_TIMEOUT_S):
             return True
     except OSError:
+        return False
+
+
+def _readable(path: Path) -> bool:
+    """Whether rerun reads `path` as a complete recording file (footer included)."""
+    try:
+        if path.stat().st_size == 0:
+            return False
+        from rerun.chunk import RrdReader
+
+        return bool(RrdReader(str(path)).recordings())
+    except Exception:
         return False
 
 

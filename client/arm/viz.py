@@ -228,6 +228,8 @@ class ArmTraceSink(TraceSink):
                 rec.connect_grpc(self.url, default_blueprint=blueprint())
             log_arm_run(rec, run, self.chain, meta)
             rec.disconnect()
+            if self._tmp is not None:
+                self._fold(path)
         finally:
             with self._lock:
                 self.cost.runs += 1

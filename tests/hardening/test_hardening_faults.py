@@ -112,14 +112,11 @@ def test_the_experiment_keeps_controlling_when_the_disk_fills(disk_full: dict[st
 
 @pytest.mark.xfail(
     strict=True,
-    reason="client/traces.py TraceSink.close(): merges every part with `rerun rrd merge` onto "
-    "the full disk, raises CalledProcessError and leaves a 0-byte target, while the runs "
-    "written completely before the disk filled (000.rrd, 001.rrd) stay in an unnamed "
-    "TMPDIR/rrd-* folder; the worker also blocks on the failed write (close waits out its "
-    "timeout and reports only TimeoutError()). Fix: write each run next to the target as it "
-    "ends (or merge incrementally), never truncate the target, keep and name the completed "
-    "parts on failure, report ENOSPC at the run that hit it, and return written/lost runs "
-    "from close() instead of raising.",
+    reason="client/traces.py TraceSink merges each run into the target as it ends, so a full "
+    "disk no longer truncates it, close() returns, and a run that cannot be merged is kept, "
+    "named, beside the target (a rename needs no space); but with 280 KiB only the first run "
+    "fits *in* the target: merging needs room for a second copy. Fix: a target format that "
+    "appends (or a directory target), so every completed run lands in it.",
 )
 def test_traces_recorded_before_the_disk_filled_are_kept(disk_full: dict[str, Any]) -> None:
     assert disk_full["close"].startswith("returned"), disk_full["close"]
