@@ -16,14 +16,15 @@ ARM_IP = "127.0.0.1"
 LAB_PORT = 50010
 
 
-def start_emulator(*args: str) -> subprocess.Popen[str]:
+def start_emulator(*args: str, lab_port: int = LAB_PORT) -> subprocess.Popen[str]:
+    """The emulator as a child process; returns once it logs its start event."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "emulator", "--arm-ip", ARM_IP, "--lab-port", str(LAB_PORT), *args],
+        [sys.executable, "-m", "emulator", "--arm-ip", ARM_IP, "--lab-port", str(lab_port), *args],
         stderr=subprocess.PIPE,
         text=True,
     )
     assert proc.stderr is not None
-    deadline = time.monotonic() + 20.0
+    deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
         ready, _, _ = select.select([proc.stderr], [], [], 0.5)
         if ready:

@@ -8,54 +8,19 @@ then the emulator is stopped. `DEMO_CLOCK=virtual` runs the same in lockstep vir
 from __future__ import annotations
 
 import os
-import select
-import signal
 import socket
-import subprocess
 import sys
-import time
 from pathlib import Path
 
+from ..demo import ARM_IP, start_emulator, stop
 from ..experiments.arm import SUBCOMMANDS
 from ..experiments.arm import main as arm_main
-
-ARM_IP = "127.0.0.1"
 
 
 def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket() as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
-
-
-def start_emulator(lab_port: int, *args: str) -> subprocess.Popen[str]:
-    """The emulator as a child process; returns once it logs its start event."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "emulator", "--arm-ip", ARM_IP, "--lab-port", str(lab_port), *args],
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    assert proc.stderr is not None
-    deadline = time.monotonic() + 30.0
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stderr], [], [], 0.5)
-        if ready:
-            line = proc.stderr.readline()
-            if '"event": "start"' in line:
-                return proc
-            if not line and proc.poll() is not None:
-                break
-    proc.kill()
-    raise SystemExit(f"the emulator did not start (exit code {proc.poll()})")
-
-
-def stop(proc: subprocess.Popen[str]) -> int:
-    proc.send_signal(signal.SIGINT)
-    try:
-        return proc.wait(timeout=5.0)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        return -9
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,7 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     clock = os.environ.get("DEMO_CLOCK", "realtime")
     lab_port = free_port()
     print(f"starting the emulator: wxai plant, {clock} clock, on {ARM_IP}", flush=True)
-    proc = start_emulator(lab_port, "--plant", "wxai", "--clock", clock, "--payload-kg", "0.2")
+    proc = start_emulator(
+        "--plant", "wxai", "--clock", clock, "--payload-kg", "0.2", lab_port=lab_port
+    )
     code = 0
     try:
         for name in experiments:
