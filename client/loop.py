@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import AsyncGenerator, Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -90,6 +90,37 @@ def _observation(t_s: float, output: RobotOutput) -> Observation:
 
 def _command_vector(cmd: RobotInput) -> np.ndarray:
     return np.array([j.values[0] for j in cmd.joints])
+
+
+async def fixed_rate(
+    period_s: float, count: int, start_in_s: float = 0.02
+) -> AsyncGenerator[tuple[int, float, int], None]:
+    """Host ticks k = 0 … count−1 on absolute deadlines t0 + k·period, paced by a timerfd.
+
+    Yields (k, lateness_s, missed): a late wake-up skips the deadlines it slept through (k
+    jumps past them, and `missed` counts them) rather than running them back to back.
+    """
+    loop = asyncio.get_running_loop()
+    timer = TimerFd()
+    woke = asyncio.Event()
+    loop.add_reader(timer.fd, woke.set)
+    t0 = time.monotonic() + start_in_s
+    timer.arm(t0, period_s)
+    try:
+        k = 0
+        while k < count:
+            await woke.wait()
+            woke.clear()
+            expirations = timer.expirations()
+            if expirations == 0:
+                continue
+            missed = expirations - 1
+            k += missed
+            yield k, time.monotonic() - (t0 + k * period_s), missed
+            k += 1
+    finally:
+        loop.remove_reader(timer.fd)
+        timer.close()
 
 
 @dataclass
@@ -206,27 +237,11 @@ class HostLoop:
             await self.lab.advance(self.period_s, expect_inputs=driver.stats.sent)
 
     async def _run_realtime(self, steps: int, trace: Trace) -> None:
-        loop = asyncio.get_running_loop()
         driver = self.driver
-        timer = TimerFd()
-        woke = asyncio.Event()
-        loop.add_reader(timer.fd, woke.set)
         last: Reception | None = await self._prime()
-        t0 = time.monotonic() + 0.02
-        timer.arm(t0, self.period_s)
-        try:
-            k = 0
-            while k < steps:
-                await woke.wait()
-                woke.clear()
-                expirations = timer.expirations()
-                if expirations == 0:
-                    continue
-                if expirations > 1:
-                    trace.deadline_misses += expirations - 1
-                    k += expirations - 1
-                deadline = t0 + k * self.period_s
-                late = time.monotonic() - deadline
+        async with contextlib.aclosing(fixed_rate(self.period_s, steps)) as ticks:
+            async for k, late, missed in ticks:
+                trace.deadline_misses += missed
                 arrived = driver.drain()  # outputs since the last tick still count
                 driver.poll()
                 with contextlib.suppress(ConnectionLost):
@@ -235,7 +250,3 @@ class HostLoop:
                 last = self._step(k, trace, arrived + driver.drain(), last, late)
                 if last is None:
                     return
-                k += 1
-        finally:
-            loop.remove_reader(timer.fd)
-            timer.close()

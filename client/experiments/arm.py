@@ -60,6 +60,7 @@ from ..arm.viz import ArmTraceSink
 from ..driver import ArmDriver
 from ..lab import LabClient
 from ..loop import HostLoop, Trace
+from .session import connect
 
 DEFAULT_Q_STAR = (0.0, 1.0, 1.0, 0.0, 0.0, 0.0)
 """The hover: shoulder and elbow 1 rad (well inside 0..π and 0..3π/4), wrist neutral."""
@@ -166,15 +167,7 @@ class ArmLab:
         clock: str,
         lab_token: str | None = None,
     ) -> ArmLab:
-        lab = await LabClient(lab_host, lab_port, token=lab_token).connect()
-        status = await lab.status()
-        if status["clock"] != clock:
-            await lab.close()
-            raise SystemExit(
-                f"the emulator runs the {status['clock']} clock; pass --clock {status['clock']}"
-            )
-        driver = ArmDriver(host)
-        await driver.connect(clear_error=True)
+        driver, lab = await connect(host, lab_host, lab_port, clock, lab_token)
         return cls(driver, lab, clock, await read_description(driver))
 
     async def close(self) -> None:

@@ -17,7 +17,6 @@ worst case, and the lesson's own latency budget is a p99.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import itertools
 import time
@@ -28,12 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from protocol.timerfd import TimerFd
-
 from ..control import bryson, delay_phase_deg
 from ..driver import ArmDriver, ConnectionLost, Reception
 from ..lab import LabClient
-from ..loop import Trace
+from ..loop import Trace, fixed_rate
 from .lesson import LESSON_TOLERANCES, bryson_design, lqr_design
 from .session import Session
 from .sweep import LESSON_R
@@ -89,40 +86,21 @@ async def probe_realtime(
     driver: ArmDriver, settings: LatencySettings, ticks: int, on_tick: Tick = _nothing
 ) -> Probe:
     """Poll on a timerfd; the driver stamps sends and receptions with the monotonic clock."""
-    loop = asyncio.get_running_loop()
     period = 1.0 / settings.rate_hz
     trace = Trace(settings.rate_hz)
     driver.drain()
     sent0, received0 = driver.stats.sent, driver.stats.received
     replies: list[Reception] = []
     newest: Reception | None = None
-    timer = TimerFd()
-    woke = asyncio.Event()
-    loop.add_reader(timer.fd, woke.set)
-    t0 = time.monotonic() + 0.02
-    timer.arm(t0, period)
-    try:
-        k = 0
-        while k < ticks:
-            await woke.wait()
-            woke.clear()
-            expirations = timer.expirations()
-            if expirations == 0:
-                continue
-            if expirations > 1:
-                trace.deadline_misses += expirations - 1
-                k += expirations - 1
-            late = time.monotonic() - (t0 + k * period)
+    async with contextlib.aclosing(fixed_rate(period, ticks)) as clock:
+        async for k, late, missed in clock:
+            trace.deadline_misses += missed
             arrived = driver.drain()
             replies += arrived
             newest = arrived[-1] if arrived else newest
             driver.poll()
             _tick(trace, k, period, newest, late)
             on_tick(k)
-            k += 1
-    finally:
-        loop.remove_reader(timer.fd)
-        timer.close()
     deadline = time.monotonic() + settings.grace_s
     while driver.stats.received - received0 < driver.stats.sent - sent0:
         remaining = deadline - time.monotonic()

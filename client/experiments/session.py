@@ -15,6 +15,22 @@ from ..lab import LabClient
 from ..loop import HostLoop, Trace
 
 
+async def connect(
+    host: str, lab_host: str, lab_port: int, clock: str, lab_token: str | None = None
+) -> tuple[ArmDriver, LabClient]:
+    """The emulator's lab (its clock checked against `clock`) and a driver to its controller."""
+    lab = await LabClient(lab_host, lab_port, token=lab_token).connect()
+    status = await lab.status()
+    if status["clock"] != clock:
+        await lab.close()
+        raise SystemExit(
+            f"the emulator runs the {status['clock']} clock; pass --clock {status['clock']}"
+        )
+    driver = ArmDriver(host)
+    await driver.connect(clear_error=True)
+    return driver, lab
+
+
 @dataclass
 class Session:
     driver: ArmDriver
@@ -32,15 +48,7 @@ class Session:
         rate_hz: float = 100.0,
         lab_token: str | None = None,
     ) -> Session:
-        lab = await LabClient(lab_host, lab_port, token=lab_token).connect()
-        status = await lab.status()
-        if status["clock"] != clock:
-            await lab.close()
-            raise SystemExit(
-                f"the emulator runs the {status['clock']} clock; pass --clock {status['clock']}"
-            )
-        driver = ArmDriver(host)
-        await driver.connect(clear_error=True)
+        driver, lab = await connect(host, lab_host, lab_port, clock, lab_token)
         return cls(driver, lab, clock, rate_hz)
 
     async def close(self) -> None:
