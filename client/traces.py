@@ -1,7 +1,7 @@
 """Loop traces to rerun: one recording per run, written in batches so a 100 Hz loop never waits.
 
-Targets: `save:PATH.rrd` (every run a recording of its own, merged into one file with rerun's
-own `rrd merge`), `serve[:PORT]` (this process hosts a gRPC server; a viewer started later
+Targets: `save:PATH.rrd` (every run a recording of its own, appended to one file as it ends;
+see `rrd_append`), `serve[:PORT]` (this process hosts a gRPC server; a viewer started later
 still gets the history) and `connect[:URL]` (to a running viewer). Recordings are built and
 sent on a background thread after each run, so a viewer that is slow or absent never stalls
 the experiment: rerun's gRPC sink blocks for about 5 s (and again on disconnect) when nobody
@@ -10,16 +10,12 @@ listens, so `connect` first checks that the port answers and drops the run if it
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
 import socket
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +25,7 @@ from urllib.parse import urlsplit
 import numpy as np
 
 from .loop import Trace
+from .rrd_append import AppendedRrd, encode, split_stream
 
 APP_ID = "inerve-client"
 DEFAULT_GRPC_PORT = 9876
@@ -132,8 +129,9 @@ class TraceSink:
         self.recorded: list[str] = []
         self.dropped: list[str] = []
         self.saved: list[str] = []
-        """Runs already merged into the save: target (the rest are in flight or lost)."""
+        """Runs already in the save: target (the rest are in flight or lost)."""
         self.lost: list[str] = []
+        """One message per run that could not be saved, and why."""
         self.cost = LoggingCost()
         kind, _, arg = (target or "").partition(":")
         if target is not None and kind not in ("save", "serve", "connect"):
@@ -148,8 +146,7 @@ class TraceSink:
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="rerun") if target else None
         self._futures: list[Future[None]] = []
         self._lock = threading.Lock()
-        self._tmp = Path(tempfile.mkdtemp(prefix="rrd-")) if kind == "save" else None
-        self._files: list[Path] = []
+        self._file = AppendedRrd(Path(arg)) if kind == "save" else None
         self._server: Any = None
         self.url: str | None = None
         if kind == "connect":
@@ -173,8 +170,6 @@ class TraceSink:
         """Hand a finished run to the worker (a copy, so the caller may reuse the trace)."""
         if self._pool is None:
             return
-        start = time.perf_counter()
-        self.recorded.append(name)
         snapshot = Trace(
             trace.rate_hz,
             list(trace.t),
@@ -188,13 +183,23 @@ class TraceSink:
             trace.stale_ticks,
             trace.error_state,
         )
-        self._futures.append(
-            self._pool.submit(self._write, name, snapshot, {"run": name, **(meta or {})})
-        )
+        meta = {"run": name, **(meta or {})}
+        self.submit(name, len(snapshot), lambda rec: log_trace(rec, snapshot, meta), blueprint())
+
+    def submit(self, name: str, ticks: int, log: Callable[[Any], None], layout: Any) -> None:
+        """Run `log(rec)` on the worker, into a recording of its own named after the run.
+
+        `log` must only read what it captured: the caller goes on with the next run.
+        """
+        if self._pool is None:
+            return
+        start = time.perf_counter()
+        self.recorded.append(name)
+        self._futures.append(self._pool.submit(self._write, name, ticks, log, layout))
         with self._lock:
             self.cost.record_s += time.perf_counter() - start
 
-    def _write(self, name: str, trace: Trace, meta: dict[str, Any]) -> None:
+    def _write(self, name: str, ticks: int, log: Callable[[Any], None], layout: Any) -> None:
         import rerun as rr
 
         wall, cpu = time.perf_counter(), time.thread_time()
@@ -211,22 +216,35 @@ class TraceSink:
                 APP_ID, recording_id=f"{self.experiment}/{name}/{uuid.uuid4().hex[:8]}"
             )
             rec.set_log_time_enabled(False)  # `t` and `tick` are the timelines; ~14 % smaller
-            if self._tmp is not None:
-                path = self._tmp / f"{len(self._files):03d}.rrd"
-                self._files.append(path)
-                rec.save(path, default_blueprint=blueprint())
+            if self._file is not None:
+
+                def content(rec: Any) -> None:
+                    rec.send_blueprint(layout, make_active=False, make_default=True)
+                    log(rec)
+
+                self._save(name, encode(rec, content))
             else:
-                rec.connect_grpc(self.url, default_blueprint=blueprint())
-            log_trace(rec, trace, meta)
-            rec.disconnect()
-            if self._tmp is not None:
-                self._fold(path)
+                rec.connect_grpc(self.url, default_blueprint=layout)
+                log(rec)
+                rec.disconnect()
         finally:
             with self._lock:
                 self.cost.runs += 1
-                self.cost.ticks += len(trace)
+                self.cost.ticks += ticks
                 self.cost.worker_s += time.perf_counter() - wall
                 self.cost.worker_cpu_s += time.thread_time() - cpu
+
+    def _save(self, name: str, data: bytes) -> None:
+        """Append one run to the target (worker thread; never raises, says what it lost)."""
+        assert self._file is not None
+        try:
+            self._file.append(split_stream(data))
+            self.saved.append(name)
+        except (OSError, ValueError) as exc:
+            held = f"the {len(self.saved)} run(s) before it are in" if self.saved else "nothing in"
+            message = f"rerun: run {name!r} not saved ({exc}); {held} {self._file.path}"
+            print(message, file=sys.stderr)
+            self.lost.append(message)
 
     def log_text(self, title: str, text: str) -> None:
         """The experiment's printed table, beside the runs (served stream or its own run)."""
@@ -249,50 +267,20 @@ class TraceSink:
             except Exception as exc:  # the experiment's figures stand even if a trace is lost
                 print(f"rerun: a trace was not written: {exc!r}", file=sys.stderr)
         self._pool.shutdown(wait=False)
-        if self._tmp is not None and self.target is not None:
-            out = Path(self.target.partition(":")[2])
-            shutil.rmtree(self._tmp, ignore_errors=True)
-            return str(out) if self.saved else None
+        if self._file is not None:
+            if not self.saved:
+                return None
+            why = self._file.finish()
+            if why is not None:
+                print(
+                    f"rerun: {self._file.path} holds all {len(self.saved)} saved run(s) but no "
+                    f"index ({why}); rerun reads it by scanning",
+                    file=sys.stderr,
+                )
+            return str(self._file.path)
         if self.kind == "connect" and self.dropped and len(self.dropped) == len(self.recorded):
             return None
         return self.url
-
-    def _fold(self, part: Path) -> None:
-        """Merge a finished run into the target at once (worker thread; never raises).
-
-        Each run lands in the target as it ends, written beside it and renamed, so a later
-        failure (a full disk) leaves every run recorded before it in place and never a
-        truncated file.
-        """
-        assert self.target is not None
-        out = Path(self.target.partition(":")[2])
-        partial = out.with_name(out.name + ".partial")
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            # The first run replaces whatever an earlier invocation left at the target.
-            merge_rrd([out, part] if self.saved and _readable(out) else [part], partial)
-            if not _readable(partial):
-                raise OSError(f"{partial} is incomplete")
-            os.replace(partial, out)
-            self.saved.append(part.stem)
-        except (OSError, subprocess.CalledProcessError) as exc:
-            with contextlib.suppress(OSError):
-                partial.unlink()
-            beside = out.with_name(f"{out.stem}.run{part.stem}.rrd")
-            try:  # a rename needs no space: a complete run is kept, named, beside the target
-                if _readable(part):
-                    shutil.move(part, beside)
-                    kept = f"kept as {beside}"
-                else:
-                    kept = "incomplete, dropped"
-            except OSError:
-                kept = "lost"
-            message = f"rerun: run {part.stem} not merged into {out} ({exc}); {kept}"
-            print(message, file=sys.stderr)
-            self.lost.append(message)
-        finally:
-            with contextlib.suppress(OSError):
-                part.unlink()
 
     def stop(self) -> None:
         """Shut the served stream down (its viewers lose the connection)."""
@@ -312,34 +300,5 @@ def _listening(url: str) -> bool:
         return False
 
 
-def _readable(path: Path) -> bool:
-    """Whether rerun reads `path` as a complete recording file (footer included)."""
-    try:
-        if path.stat().st_size == 0:
-            return False
-        from rerun.chunk import RrdReader
-
-        return bool(RrdReader(str(path)).recordings())
-    except Exception:
-        return False
-
-
 def _slug(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
-
-
-def rerun_cli() -> list[str]:
-    exe = Path(sys.executable).with_name("rerun")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "rerun"]
-
-
-def merge_rrd(parts: list[Path], out: Path) -> None:
-    """Several recordings in one file (rerun's own merge keeps each recording separate)."""
-    if len(parts) == 1:
-        shutil.copy(parts[0], out)
-        return
-    subprocess.run(
-        [*rerun_cli(), "rrd", "merge", *map(str, parts), "-o", str(out)],
-        check=True,
-        capture_output=True,
-    )

@@ -376,14 +376,17 @@ def phase_faults(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
         d = faults.disk_full_isolated(close_timeout_s=10.0)
         res["disk_full"] = d
         kept = d["recordings_in_target"]
-        kept_text = kept if isinstance(kept, str) else f"{len(kept)} recordings"
+        samples = sorted(set(d["samples_in_target"].values()))
+        kept_text = kept if isinstance(kept, str) else f"{len(kept)} whole runs ({samples} ticks)"
+        unsaved = sum("not saved" in m for m in d["messages"])
         rows.append(
             _row(
                 "disk full (280 KiB tmpfs)",
                 settle=statistics.median(d["settle_s"]),
                 hangs=int(not d["exited"]),
-                notes=f"{len(d['settle_s'])} runs kept controlling; close {d['close'][:28]}…; "
-                f"target: {kept_text}; process exit {'ok' if d['exited'] else 'BLOCKED'}",
+                notes=f"{len(d['settle_s'])} runs kept controlling, {unsaved} said not saved; "
+                f"close {d['close'][:8]}; target: {kept_text}; "
+                f"process exit {'ok' if d['exited'] else 'BLOCKED'}",
             )
         )
     else:

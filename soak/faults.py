@@ -31,6 +31,7 @@ from client.experiments.metrics import settling_time
 from client.joint_control import JointStateFeedback
 from client.lab import LabClient
 from client.loop import HostLoop
+from client.rrd_append import recording_ids
 from client.traces import TraceSink
 from protocol.wire import Mode
 
@@ -279,10 +280,10 @@ async def _step_runs(emu_lab: tuple[str, int], ip: str, runs: int, sink: TraceSi
     return settles
 
 
-def disk_full(runs: int = 5, size_kib: int = 280, close_timeout_s: float = 30.0) -> dict[str, Any]:
+def disk_full(runs: int = 6, size_kib: int = 280, close_timeout_s: float = 30.0) -> dict[str, Any]:
     """The lesson's step response `runs` times with traces saved to a disk (TMPDIR and the
-    target both) that holds about two runs: does the experiment keep controlling, does it say
-    so, and what is left of the runs recorded before the disk filled?"""
+    target both) that holds about three runs: does the experiment keep controlling, does it say
+    so, and are the runs recorded before the disk filled complete in the target?"""
     emu = launch("--plant", "double-integrator", "--clock", "virtual")
     stderr = io.StringIO()
     out: dict[str, Any] = {"runs": runs, "tmpfs_kib": size_kib}
@@ -301,6 +302,7 @@ def disk_full(runs: int = 5, size_kib: int = 280, close_timeout_s: float = 30.0)
                 out["close"] = f"raised {type(exc).__name__}: {str(exc)[:200]}"
             out["target_bytes"] = target.stat().st_size if target.exists() else None
             out["recordings_in_target"] = _recordings(target)
+            out["samples_in_target"] = _samples(target) if target.exists() else {}
             out["left_on_disk"] = sorted(
                 str(p.relative_to(disk)) for p in disk.rglob("*") if p.is_file()
             )
@@ -312,13 +314,13 @@ def disk_full(runs: int = 5, size_kib: int = 280, close_timeout_s: float = 30.0)
 
 
 def disk_full_isolated(
-    runs: int = 5, size_kib: int = 280, close_timeout_s: float = 30.0, exit_timeout_s: float = 20.0
+    runs: int = 6, size_kib: int = 280, close_timeout_s: float = 30.0, exit_timeout_s: float = 20.0
 ) -> dict[str, Any]:
     """`disk_full` in a child process, and whether that process can still exit.
 
-    After ENOSPC the rerun worker thread sometimes never returns, and interpreter exit waits
-    for it (seen in 2 of 6 runs here): the child is then killed after `exit_timeout_s` and
-    its tmpfs unmounted from here."""
+    A process whose disk filled must still exit (rerun's own file sink once left its worker
+    thread blocked after ENOSPC): the child is killed after `exit_timeout_s` if not, and its
+    tmpfs unmounted from here."""
     code = (
         "import json\n"
         "from soak.faults import disk_full\n"
@@ -360,8 +362,26 @@ def _recordings(path: Path) -> list[str] | str:
     if not path.exists() or path.stat().st_size == 0:
         return "no file" if not path.exists() else "empty file"
     try:
-        from rerun.chunk import RrdReader
-
-        return sorted(r.recording_id for r in RrdReader(str(path)).recordings())
+        return recording_ids(path)
     except Exception as exc:
         return f"unreadable: {type(exc).__name__}: {exc}"
+
+
+def _samples(path: Path) -> dict[str, int]:
+    """Rows of `/signals/position` per recording in `path` (a run's ticks, if complete)."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # an index-free file is scanned, with a warning
+        reader = RrdReader(str(path))
+        return {
+            store.recording_id: sum(
+                c.num_rows
+                for c in reader.stream(store=store)
+                .filter(content="/signals/position", is_static=False)
+                .to_chunks()
+            )
+            for store in reader.recordings()
+        }

@@ -14,8 +14,6 @@ signals as the sweep logs them, the reported efforts, and the two arms, on the s
 
 from __future__ import annotations
 
-import time
-import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -26,7 +24,7 @@ from numpy.typing import ArrayLike
 from protocol.description import ARM_JOINTS, ArmDescription
 
 from ..control._validation import FloatArray
-from ..traces import APP_ID, DEFAULT_CONNECT_URL, GROUPS, TraceSink, _listening, log_trace
+from ..traces import GROUPS, TraceSink, log_trace
 from .metrics import ArmRun
 
 LINK_PATHS = tuple(
@@ -198,41 +196,8 @@ class ArmTraceSink(TraceSink):
 
     def record_run(self, run: ArmRun, meta: dict[str, Any] | None = None) -> None:
         """Hand a finished arm run to the worker (the arrays are not modified afterwards)."""
-        if self._pool is None:
-            return
-        start = time.perf_counter()
-        self.recorded.append(run.name)
-        self._futures.append(
-            self._pool.submit(self._write_run, run, {"run": run.name, **(meta or {})})
+        meta = {"run": run.name, **(meta or {})}
+        chain = self.chain
+        self.submit(
+            run.name, len(run.t), lambda rec: log_arm_run(rec, run, chain, meta), blueprint()
         )
-        with self._lock:
-            self.cost.record_s += time.perf_counter() - start
-
-    def _write_run(self, run: ArmRun, meta: dict[str, Any]) -> None:
-        import rerun as rr
-
-        wall, cpu = time.perf_counter(), time.thread_time()
-        try:
-            if self.kind == "connect" and not _listening(self.url or DEFAULT_CONNECT_URL):
-                self.dropped.append(run.name)
-                return
-            rec = rr.RecordingStream(
-                APP_ID, recording_id=f"{self.experiment}/{run.name}/{uuid.uuid4().hex[:8]}"
-            )
-            rec.set_log_time_enabled(False)
-            if self._tmp is not None:
-                path = self._tmp / f"{len(self._files):03d}.rrd"
-                self._files.append(path)
-                rec.save(path, default_blueprint=blueprint())
-            else:
-                rec.connect_grpc(self.url, default_blueprint=blueprint())
-            log_arm_run(rec, run, self.chain, meta)
-            rec.disconnect()
-            if self._tmp is not None:
-                self._fold(path)
-        finally:
-            with self._lock:
-                self.cost.runs += 1
-                self.cost.ticks += len(run.t)
-                self.cost.worker_s += time.perf_counter() - wall
-                self.cost.worker_cpu_s += time.thread_time() - cpu

@@ -20,7 +20,8 @@ from typing import Any
 
 import pytest
 
-from client.traces import GROUPS, rerun_cli
+from client.rrd_append import rerun_cli
+from client.traces import GROUPS
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 

@@ -7,8 +7,9 @@
   the gap; its record up to the fault is complete.
 * The lab: a non-loopback bind without a token refuses to start; with one, a missing or
   wrong token is refused.
-* The disk filling up under the trace writer (a 280 KiB tmpfs): the experiment keeps
-  controlling with unchanged figures and says so; what it had recorded is lost (xfail).
+* The disk filling up under the trace writer (a 280 KiB tmpfs, about three runs): the
+  experiment keeps controlling with unchanged figures and says which runs were not saved;
+  every run saved before the disk filled is complete in the target, and the process exits.
 """
 
 from __future__ import annotations
@@ -95,32 +96,34 @@ def test_which_lab_hosts_need_a_token(
         assert load_config(["--lab-host", host]).lab_token == "from-env"
 
 
+RUNS = 6
+TICKS = 300  # soak.faults._step_runs
+
+
 @pytest.fixture(scope="module")
 def disk_full() -> dict[str, Any]:
     if NO_MOUNT is not None:
         pytest.skip(f"disk-full: {NO_MOUNT}")
-    out = faults.disk_full_isolated(runs=3, close_timeout_s=2.0, exit_timeout_s=10.0)
+    out = faults.disk_full_isolated(runs=RUNS, close_timeout_s=5.0, exit_timeout_s=10.0)
     print(out)
     return out
 
 
 def test_the_experiment_keeps_controlling_when_the_disk_fills(disk_full: dict[str, Any]) -> None:
-    assert disk_full["settle_s"] == [0.52] * 3, "the figures do not depend on the trace writer"
-    # It says so, if late and badly: close() raises (and sometimes a write reported lost).
-    assert disk_full["close"].startswith("raised") or disk_full["messages"]
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="client/traces.py TraceSink merges each run into the target as it ends, so a full "
-    "disk no longer truncates it, close() returns, and a run that cannot be merged is kept, "
-    "named, beside the target (a rename needs no space); but with 280 KiB only the first run "
-    "fits *in* the target: merging needs room for a second copy. Fix: a target format that "
-    "appends (or a directory target), so every completed run lands in it.",
-)
-def test_traces_recorded_before_the_disk_filled_are_kept(disk_full: dict[str, Any]) -> None:
+    assert disk_full["settle_s"] == [0.52] * RUNS, "the figures do not depend on the trace writer"
     assert disk_full["close"].startswith("returned"), disk_full["close"]
+    unsaved = [m for m in disk_full["messages"] if "not saved" in m]
+    assert unsaved, f"the disk never filled, or nobody said so: {disk_full['messages']}"
+    assert all("No space left on device" in m for m in unsaved), unsaved
+    assert disk_full["exited"], "the process could not exit after its disk filled"
+
+
+def test_traces_recorded_before_the_disk_filled_are_kept(disk_full: dict[str, Any]) -> None:
     kept = disk_full["recordings_in_target"]
-    assert isinstance(kept, list) and len(kept) >= 2, kept
-    assert any(r.startswith("hardening/run0/") for r in kept)
-    assert any(r.startswith("hardening/run1/") for r in kept)
+    assert isinstance(kept, list), kept
+    runs = sorted(int(r.split("/")[1].removeprefix("run")) for r in kept)
+    unsaved = sum("not saved" in m for m in disk_full["messages"])
+    # Every run up to the fault is in the target, each with every tick it recorded.
+    assert len(runs) >= 2 and runs == list(range(RUNS - unsaved)), (runs, unsaved)
+    assert sorted(disk_full["samples_in_target"].values()) == [TICKS] * len(runs)
+    assert disk_full["left_on_disk"] == ["traces.rrd"], "no partial file is left behind"
