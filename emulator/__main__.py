@@ -40,6 +40,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         pass  # a second SIGINT while the loop closes: the stop was already clean
+    finally:
+        # Stopped: a SIGINT from now on (a supervisor's second) must not turn a clean exit
+        # into a death by signal.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     return 0
 
 

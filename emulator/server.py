@@ -49,6 +49,7 @@ from .firmware import AMBIENT_C, Firmware, FirmwareSettings, UnitInertia
 from .impairment import Scheduled
 from .logs import RateLimitedLog
 from .plants import NUM_JOINTS, DoubleIntegratorPlant, MujocoPlant
+from .udp_endpoint import UdpEndpoint
 
 log = logging.getLogger("emulator")
 SLOW_FRAME_S = 10.0
@@ -227,51 +228,6 @@ class Subscription:
         return topic in self.topics and (self.arm is None or self.arm == index)
 
 
-class _UdpEndpoint:
-    """One arm's real-time socket, read to empty on every wake-up.
-
-    A plain non-blocking socket rather than asyncio's DatagramTransport, which reads one
-    datagram per loop iteration: the firmware sees its channels in arrival order only if the
-    configuration channel can drain every datagram queued ahead of a TCP request (a mode change
-    must not overtake the inputs the driver sent before it).
-    """
-
-    def __init__(self, daemon: Daemon, arm: Arm, port: int) -> None:
-        self.daemon, self.arm = daemon, arm
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.bind((arm.ip, port))
-        self.send_dropped = 0
-
-    def drain(self, limit: int = 4096) -> int:
-        """Handle the datagrams already queued (at most `limit`); returns how many."""
-        count = 0
-        while count < limit:
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:  # ICMP errors surface here; the socket stays usable
-                log.debug("udp error on %s: %s", self.arm.ip, exc)
-                continue
-            count += 1
-            source: Address = (str(addr[0]), int(addr[1]))
-            self.daemon.send(self.arm, self.arm.udp_datagram(data, source, self.daemon.now()))
-        if count:
-            self.daemon.inputs_arrived()
-        return count
-
-    def sendto(self, data: bytes, address: Address) -> None:
-        try:
-            self.sock.sendto(data, address)
-        except (BlockingIOError, OSError):
-            self.send_dropped += 1  # a full buffer or a vanished peer: UDP may lose it
-
-    def close(self) -> None:
-        self.sock.close()
-
-
 @dataclass
 class Daemon:
     config: DaemonConfig
@@ -279,7 +235,7 @@ class Daemon:
     timing: LoopTiming = field(default_factory=LoopTiming)
     virtual_now: float = 0.0
     _tick_index: int = 0
-    _udp: dict[str, _UdpEndpoint] = field(default_factory=dict)
+    _udp: dict[str, UdpEndpoint] = field(default_factory=dict)
     _tcp_clients: set[asyncio.Task[None]] = field(default_factory=set)
     _servers: list[asyncio.AbstractServer] = field(default_factory=list)
     _subscriptions: list[Subscription] = field(default_factory=list)
@@ -318,8 +274,13 @@ class Daemon:
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
         for arm in self.arms:
-            udp = _UdpEndpoint(self, arm, self.config.udp_port)
-            loop.add_reader(udp.sock.fileno(), udp.drain, READER_BATCH)
+            udp = UdpEndpoint(
+                arm.ip,
+                self.config.udp_port,
+                functools.partial(self._datagram_in, arm),
+                self.inputs_arrived,
+            )
+            udp.start(loop, READER_BATCH)
             self._udp[arm.ip] = udp
             server = await asyncio.start_server(
                 functools.partial(self._serve_tcp, arm), arm.ip, self.config.tcp_port
@@ -367,7 +328,6 @@ class Daemon:
         if self._tcp_clients:
             await asyncio.wait(self._tcp_clients, timeout=0.5)
         for udp in self._udp.values():
-            loop.remove_reader(udp.sock.fileno())
             udp.close()
         self._udp.clear()
         for server in self._servers:
@@ -458,6 +418,9 @@ class Daemon:
         for data, address in datagrams:
             udp.sendto(data, address)
 
+    def _datagram_in(self, arm: Arm, data: bytes, source: Address) -> None:
+        self.send(arm, arm.udp_datagram(data, source, self.now()))
+
     def inputs_arrived(self) -> None:
         self._arrivals.set()
         if not self.virtual:
@@ -515,6 +478,8 @@ class Daemon:
                         udp.drain()  # inputs that arrived first are handled first
                     await self._after_uplink(arm)  # ... even when the uplink delays them
                     writer.write(frame(arm.tcp_payload(payload, self.now())))
+                    if udp is not None:
+                        udp.follow(arm.endpoint)  # a handshake names the driver's endpoint
                     reboot = reboot or payload == REBOOT_REQUEST
                 await writer.drain()
                 if reboot:
@@ -525,6 +490,8 @@ class Daemon:
             pass  # the daemon is stopping
         finally:
             arm.tcp_disconnect(peer, self.now())
+            if udp is not None:
+                udp.follow(arm.endpoint)
             writer.close()
             if task is not None:
                 self._tcp_clients.discard(task)

@@ -39,8 +39,9 @@ __all__ = [
     "lab_call",
     "launch",
     "load",
-    "restart",
+    "respawn",
     "shutdown",
+    "started",
     "status",
     "wait_until",
 ]
@@ -95,9 +96,17 @@ def kill(emu: Emulator, sig: int = signal.SIGKILL) -> None:
     emu.stopped = (emu.process.returncode, 0.0)
 
 
-def restart(emu: Emulator) -> Emulator:
-    """A new daemon on the same address with the same flags (a new lab port)."""
-    new = harness._spawn(emu.ip, emu.args)
+def respawn(emu: Emulator) -> Emulator:
+    """A new daemon on the same address with the same flags (a new lab port), not yet up.
+
+    Call it from a thread that outlives the daemon (not `asyncio.to_thread`): the daemon's
+    parent-death signal fires when the thread that spawned it exits.
+    """
+    return harness._spawn(emu.ip, emu.args)
+
+
+def started(new: Emulator) -> Emulator:
+    """`new` once it serves (any thread may wait); killed if it never does."""
     try:
         new.wait_event("start", START_TIMEOUT_S)
     except AssertionError:

@@ -41,8 +41,9 @@ from .daemon import (
     kill,
     lab_call,
     launch,
-    restart,
+    respawn,
     shutdown,
+    started,
     status,
     wait_until,
 )
@@ -156,7 +157,9 @@ def emulator_restart(
         events["kill_s"] = time.monotonic() - t0
         kill(emu)
         await asyncio.sleep(down_s)
-        current[0] = await asyncio.to_thread(restart, emu)
+        # Spawned on this thread, waited for on a worker: the daemon gets SIGTERM when the
+        # thread that spawned it exits, and the workers end with `asyncio.run`.
+        current[0] = await asyncio.to_thread(started, respawn(emu))
         events["restarted_s"] = time.monotonic() - t0
         await task
 
