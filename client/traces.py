@@ -241,8 +241,8 @@ class TraceSink:
             self._file.append(split_stream(data))
             self.saved.append(name)
         except (OSError, ValueError) as exc:
-            held = f"the {len(self.saved)} run(s) before it are in" if self.saved else "nothing in"
-            message = f"rerun: run {name!r} not saved ({exc}); {held} {self._file.path}"
+            held = f"{len(self.saved)} earlier run(s) are" if self.saved else "nothing is"
+            message = f"rerun: run {name!r} not saved ({exc}); {held} in {self._file.path}"
             print(message, file=sys.stderr)
             self.lost.append(message)
 

@@ -128,8 +128,12 @@ class Arm:
     def udp_datagram(self, data: bytes, source: Address, now: float) -> list[Datagram]:
         """A datagram arrived at the daemon; it enters the uplink. Returns what is due now."""
         self.counters.udp_received += 1
-        if source == self.endpoint:
-            self.counters.udp_from_endpoint += 1
+        if source != self.endpoint:
+            # Dropped before the link: a stranger is not on the driver's path, so he neither
+            # queues behind its delay nor draws from its loss and jitter streams.
+            self._foreign(source)
+            return []
+        self.counters.udp_from_endpoint += 1
         for entry in self.uplink.submit((data, source), now):
             if self.on_uplink is not None:
                 self.on_uplink(entry)
@@ -141,21 +145,24 @@ class Arm:
         fw.publish(now)
         for entry in self.uplink.due(now):
             data, source = entry.packet
-            if source != self.endpoint:
-                self.counters.udp_foreign += 1
-                self.log.warning(
-                    "udp_foreign",
-                    "dropped a datagram from %s:%d (handshake names %s)",
-                    source[0],
-                    source[1],
-                    self.endpoint,
-                )
+            if source != self.endpoint:  # a new handshake while it was on the link
+                self._foreign(source)
                 continue
             output = self._answer(data, entry.release_s)
             self.downlink.submit((self.firmware.encode(output), source), entry.release_s)
         out = [entry.packet for entry in self.downlink.due(now)]
         self.counters.udp_sent += len(out)
         return out
+
+    def _foreign(self, source: Address) -> None:
+        self.counters.udp_foreign += 1
+        self.log.warning(
+            "udp_foreign",
+            "dropped a datagram from %s:%d (handshake names %s)",
+            source[0],
+            source[1],
+            self.endpoint,
+        )
 
     def _answer(self, data: bytes, now: float):
         fw = self.firmware

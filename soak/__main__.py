@@ -299,7 +299,8 @@ def phase_bounds(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
             crashes=0,
             hangs=int(not t["closed"]),
             notes=f"{'closed' if t['closed'] else 'STILL OPEN'} after {t['held_s']:.0f} s "
-            f"(1 byte/{args.trickle_every_s:g} s); the slot stays taken",
+            f"(1 byte/{args.trickle_every_s:g} s); the slot is "
+            f"{'free again' if t['closed'] else 'still taken'}",
         ),
         _row(
             "oversized TCP frames",
@@ -502,8 +503,9 @@ def main(argv: list[str] | None = None) -> int:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1, default=str) + "\n")
     print(table)
+    shown = path.relative_to(REPO) if path.is_relative_to(REPO) else path
     print(
-        f"\n{len(phases)} phases in {out['seconds'] / 60:.1f} min; load now {load()}; JSON: {path}"
+        f"\n{len(phases)} phases in {out['seconds'] / 60:.1f} min; load now {load()}; JSON: {shown}"
     )
     return 0
 

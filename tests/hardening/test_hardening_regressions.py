@@ -158,20 +158,13 @@ async def test_one_wakeup_handles_a_bounded_number_of_datagrams(emulator: Any) -
         assert handled <= 4096, f"one wake-up handled {handled} datagrams"
 
 
-OVERFLOW_REASON = (
-    "protocol/wire/realtime.py encode_joint_outputs / encode_robot_output pack every float "
-    "with struct '<f', which raises OverflowError for a finite value beyond float32 (≈3.4e38); "
-    "emulator/firmware.py Firmware.encode calls it for each reply from Arm.process, so once the "
-    "physics reports such a value (found by the black-box fuzzer on the wxai plant after "
-    "mutated configuration and commands) the exception escapes _UdpEndpoint.drain into "
-    "asyncio's handler: every datagram of that wake-up goes unanswered, and so does every "
-    "later one while the sample stays out of range (28 of 24 030 endpoint datagrams in the "
-    "soak). Fix: saturate to ±inf as a C float cast does (e.g. pack via numpy float32, or "
-    "clamp), and keep the plant from leaving float32 range (a non-finite guard per tick)."
-)
-
-
 def test_an_output_beyond_float32_still_encodes() -> None:
+    """The bug: every float was packed with struct '<f', which raises OverflowError for a
+    finite value beyond float32 (about 3.4e38). Once the physics reported such a value (found
+    by the black-box fuzzer on the wxai plant after mutated configuration and commands), the
+    exception escaped the UDP drain into asyncio's handler, and every datagram of that wake-up
+    went unanswered (28 of 24 030 endpoint datagrams in the soak). Values now saturate to
+    ±inf, as a C float cast does."""
     joints = (JointOutput(position=1e39, velocity=-1e300),) * 7
     data = encode_robot_output(RobotOutput(ErrorState.NONE, 1, 0, joints))
     out = decode_robot_output(data)
