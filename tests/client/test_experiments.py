@@ -148,13 +148,14 @@ async def test_rerun_connect_to_nobody_does_not_stall(
 ) -> None:
     dead = f"rerun+http://127.0.0.1:{free_port()}/proxy"
     async with lone_emulator(*VIRTUAL) as daemon:
-        plain = await cli("augmented", *target(daemon))
+        # The baseline imports rerun and writes traces too: only the 5 s blocks would differ.
+        saved = await cli("augmented", *target(daemon), "--rerun", f"save:{tmp_path / 'a.rrd'}")
         out = tmp_path / "dead.json"
         connected = await cli("augmented", *target(daemon), "--rerun", f"connect:{dead}",
                               "--json", str(out))  # fmt: skip
     result = json.loads(out.read_text())
     assert len(result["rerun_dropped"]) == 3  # every run, each without rerun's 5 s block
-    assert connected < plain + 1.0, (plain, connected)
+    assert connected < saved + 1.0, (saved, connected)
 
 
 def test_progress_bar_only_on_a_terminal() -> None:
