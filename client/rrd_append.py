@@ -92,18 +92,7 @@ class AppendedRrd:
         self.runs += 1
 
     def _replace(self, data: bytes) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        partial = self.path.with_name(self.path.name + ".partial")
-        try:
-            with open(partial, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(partial, self.path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                partial.unlink()
-            raise
+        write_whole(self.path, data)
 
     def finish(self) -> str | None:
         """Rewrite the file with rerun's index (footer) if there is room; None, or why not.
@@ -136,6 +125,22 @@ def _why(exc: Exception) -> str:
         lines = (exc.stderr or b"").decode(errors="replace").strip().splitlines()
         return lines[-1] if lines else f"rerun rrd merge exited {exc.returncode}"
     return str(exc)
+
+
+def write_whole(path: Path, data: bytes) -> None:
+    """`path` holds `data` whole, or is left as it was: written beside it, then renamed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    try:
+        with open(partial, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(partial, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            partial.unlink()
+        raise
 
 
 def _append_or_restore(path: Path, body: bytes) -> None:

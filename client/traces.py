@@ -25,7 +25,7 @@ from urllib.parse import urlsplit
 import numpy as np
 
 from .loop import Trace
-from .rrd_append import AppendedRrd, encode, split_stream
+from .rrd_append import AppendedRrd, encode, split_stream, write_whole
 
 APP_ID = "inerve-client"
 DEFAULT_GRPC_PORT = 9876
@@ -240,11 +240,24 @@ class TraceSink:
         try:
             self._file.append(split_stream(data))
             self.saved.append(name)
-        except (OSError, ValueError) as exc:
-            held = f"{len(self.saved)} earlier run(s) are" if self.saved else "nothing is"
-            message = f"rerun: run {name!r} not saved ({exc}); {held} in {self._file.path}"
-            print(message, file=sys.stderr)
-            self.lost.append(message)
+        except ValueError as exc:
+            # Framing this module does not know (another rerun version): the run is still a
+            # complete .rrd of its own, so it is kept beside the target.
+            beside = self._file.path.with_name(f"{self._file.path.stem}.{_slug(name)}.rrd")
+            try:
+                write_whole(beside, data)
+                print(f"rerun: run {name!r} kept as {beside} ({exc})", file=sys.stderr)
+            except OSError as err:
+                self._lose(name, err)
+        except OSError as exc:
+            self._lose(name, exc)
+
+    def _lose(self, name: str, exc: Exception) -> None:
+        assert self._file is not None
+        held = f"{len(self.saved)} earlier run(s) are" if self.saved else "nothing is"
+        message = f"rerun: run {name!r} not saved ({exc}); {held} in {self._file.path}"
+        print(message, file=sys.stderr)
+        self.lost.append(message)
 
     def log_text(self, title: str, text: str) -> None:
         """The experiment's printed table, beside the runs (served stream or its own run)."""

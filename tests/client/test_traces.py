@@ -56,3 +56,22 @@ def test_each_run_is_a_recording_with_every_sample(tmp_path) -> None:  # type: i
         for entity in ("/signals/velocity", "/signals/reference", "/signals/command"):
             assert read_scalars(str(path), rid, entity).shape == (n, 7)
         assert read_scalars(str(path), rid, "/timing/rtt_ms").shape == (n, 1)
+
+
+def test_a_run_in_an_unknown_framing_is_kept_whole_beside_the_target(
+    tmp_path, monkeypatch, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    import client.traces as traces
+
+    def unknown(data: bytes) -> None:
+        raise ValueError("not an RRD stream (another rerun version)")
+
+    monkeypatch.setattr(traces, "split_stream", unknown)
+    path = tmp_path / "runs.rrd"
+    sink = TraceSink(f"save:{path}", "test")
+    sink.record("a", fake_trace(40, 0.0))
+    assert sink.close() is None and not path.exists()
+    beside = tmp_path / "runs.a.rrd"
+    assert f"kept as {beside}" in capsys.readouterr().err
+    (store,) = rerun_chunk.RrdReader(str(beside)).recordings()
+    assert read_scalars(str(beside), store.recording_id, "/signals/position").shape == (40, 7)
