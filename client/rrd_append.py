@@ -23,6 +23,7 @@ import struct
 import subprocess
 import sys
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,8 @@ MAGIC = b"RRF2"
 STREAM_HEADER_BYTES = 12
 MESSAGE_HEADER = struct.Struct("<QQ")
 END_OF_STREAM = 0
+INDEX_TIMEOUT_S = 120.0
+"""How long `finish()` lets rerun rewrite the file before it keeps the index-free one."""
 
 
 @dataclass(frozen=True)
@@ -60,7 +63,7 @@ def split_stream(data: bytes) -> RrdStream:
     return RrdStream(data[:STREAM_HEADER_BYTES], data[STREAM_HEADER_BYTES:at])
 
 
-def encode(rec: Any, log: Any) -> bytes:
+def encode(rec: Any, log: Callable[[Any], None]) -> bytes:
     """What `log(rec)` records, as the bytes of one RRD stream (rerun writes no file)."""
     stream = rec.binary_stream()
     log(rec)
@@ -82,7 +85,7 @@ class AppendedRrd:
     def append(self, stream: RrdStream) -> None:
         """Add one recording; on any failure the file is as it was, and the error is raised."""
         if self._header is None:
-            self._replace(stream.header + stream.body)
+            write_whole(self.path, stream.header + stream.body)
             self._header = stream.header
         else:
             if stream.header != self._header:
@@ -90,9 +93,6 @@ class AppendedRrd:
                 raise ValueError(f"stream header {theirs} differs from the file's {ours}")
             _append_or_restore(self.path, stream.body)
         self.runs += 1
-
-    def _replace(self, data: bytes) -> None:
-        write_whole(self.path, data)
 
     def finish(self) -> str | None:
         """Rewrite the file with rerun's index (footer) if there is room; None, or why not.
@@ -108,12 +108,13 @@ class AppendedRrd:
                 [*rerun_cli(), "rrd", "merge", str(self.path), "-o", str(partial)],
                 check=True,
                 capture_output=True,
+                timeout=INDEX_TIMEOUT_S,
             )
             if recording_ids(partial) != recording_ids(self.path):
                 raise OSError("the indexed copy does not hold every recording")
             os.replace(partial, self.path)
             return None
-        except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:
+        except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
             with contextlib.suppress(OSError):
                 partial.unlink()
             return _why(exc)
