@@ -14,7 +14,6 @@ import ctypes
 import json
 import os
 import signal
-import socket
 import sys
 from collections import deque
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -23,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.wire import TCP_PORT, UDP_PORT
+from protocol.ports import controller_ports_free, free_port
 
 START_TIMEOUT_S = 60.0
 CONNECT_TIMEOUT_S = 10.0
@@ -35,33 +34,13 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 # --- addresses ------------------------------------------------------------------------------
 
 
-def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
-def ip_free(ip: str) -> bool:
-    """Whether the controller's ports can be bound on `ip` (TCP as asyncio's servers bind it,
-    with SO_REUSEADDR so a closed daemon's TIME_WAIT does not count; UDP plainly)."""
-    try:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp:
-            tcp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            tcp.bind((ip, TCP_PORT))
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
-            udp.bind((ip, UDP_PORT))
-    except OSError:
-        return False
-    return True
-
-
 def free_ips(count: int, first: int, last: int = 254, prefix: str = "127.0.0.") -> list[str]:
     """`count` loopback addresses from `prefix + first` on whose controller ports are free."""
     out: list[str] = []
     for host in range(first, last + 1):
         if len(out) == count:
             break
-        if ip_free(ip := f"{prefix}{host}"):
+        if controller_ports_free(ip := f"{prefix}{host}"):
             out.append(ip)
     if len(out) < count:
         raise RuntimeError(f"only {len(out)} of {count} loopback addresses are free")

@@ -21,7 +21,6 @@ import asyncio
 import contextlib
 import json
 import signal
-import socket
 import sys
 import time
 from collections import deque
@@ -29,6 +28,8 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 import numpy as np
+
+from protocol.ports import free_port
 
 from . import HostLoad, Options, Row, register
 from .procs import die_with_parent
@@ -47,12 +48,6 @@ PLANTS = ("wxai", "double-integrator")
 
 
 # --- the daemon under test ---------------------------------------------------------------------
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @contextlib.asynccontextmanager

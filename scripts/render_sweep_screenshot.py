@@ -29,7 +29,6 @@ import os
 import select
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -47,6 +46,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
 from client.traces import APP_ID, blueprint  # noqa: E402
+from protocol.ports import free_port  # noqa: E402
 
 LAVAPIPE_PACKAGES = ("libvulkan1", "mesa-vulkan-drivers")
 ARM_IP = "127.0.0.40"
@@ -92,12 +92,6 @@ def use_lavapipe(cache: Path) -> None:
 
 
 # --- the sweep, when there is no .rrd yet ----------------------------------------------------
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @contextlib.contextmanager

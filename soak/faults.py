@@ -33,6 +33,7 @@ from client.lab import LabClient
 from client.loop import HostLoop
 from client.rrd_append import recording_ids
 from client.traces import TraceSink
+from protocol.ports import free_port
 from protocol.wire import Mode
 
 from .daemon import (
@@ -205,7 +206,7 @@ def lab_rules() -> dict[str, Any]:
             "--lab-host",
             "0.0.0.0",
             "--lab-port",
-            str(harness.free_tcp_port()),
+            str(free_port()),
         ],
         cwd=REPO,
         env=env,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import random
-import socket
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
@@ -11,24 +10,7 @@ import pytest
 
 from emulator.config import load
 from emulator.server import Daemon
-from protocol.wire import TCP_PORT, UDP_PORT
-
-
-def ports_free(ip: str) -> bool:
-    """Whether the controller's fixed ports can be bound on `ip` (another run may hold them)."""
-    with socket.socket() as tcp, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
-        try:
-            tcp.bind((ip, TCP_PORT))
-            udp.bind((ip, UDP_PORT))
-        except OSError:
-            return False
-    return True
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from protocol.ports import controller_ports_free, free_port
 
 
 def fresh_loopback() -> str:
@@ -40,7 +22,7 @@ def fresh_loopback() -> str:
     rng = random.Random()
     for _ in range(200):
         ip = f"127.{rng.randrange(200, 254)}.{rng.randrange(0, 256)}.{rng.randrange(2, 254)}"
-        if ports_free(ip):
+        if controller_ports_free(ip):
             return ip
     raise RuntimeError("no loopback address with ports 50000/50001 free")
 

@@ -8,19 +8,14 @@ then the emulator is stopped. `DEMO_CLOCK=virtual` runs the same in lockstep vir
 from __future__ import annotations
 
 import os
-import socket
 import sys
 from pathlib import Path
+
+from protocol.ports import free_port
 
 from ..demo import ARM_IP, start_emulator, stop
 from ..experiments.arm import SUBCOMMANDS
 from ..experiments.arm import main as arm_main
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +19,7 @@ from client.experiments.latency import histogram, implications
 from client.experiments.progress import Progress
 from client.lab import LabClient
 from protocol.lab import ImpairmentSpec
+from protocol.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
@@ -135,12 +135,6 @@ async def test_bryson_shows_the_design_and_the_checkpoints(
     assert f"{scaled['K'][0]:.9f}" in table and f"{scaled['K_scaled'][0]:.9f}" in table
     for fact in ("= 72°", "= 90°", "appears at 12 Hz"):
         assert fact in table
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 async def test_rerun_connect_to_nobody_does_not_stall(

@@ -22,6 +22,7 @@ import pytest
 
 from client.rrd_append import rerun_cli
 from client.traces import GROUPS
+from protocol.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
@@ -30,12 +31,6 @@ Emulator = Callable[..., Any]
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")
 TICKS = 300
 """The bryson experiment's one step response: 3 s at 100 Hz."""
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def target(daemon: Any) -> list[str]:

@@ -12,7 +12,6 @@ import asyncio
 import errno
 import itertools
 import os
-import socket
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
@@ -24,28 +23,12 @@ from client.driver import ArmDriver, Reception
 from client.lab import LabClient
 from emulator.config import load
 from emulator.server import Daemon
+from protocol.ports import controller_ports_free, free_port
 from protocol.wire import JointInput, Mode, RobotInput, RobotOutput
 
 NUM_JOINTS = 7
 T = TypeVar("T")
 ATTEMPTS = 5
-
-
-def ports_free(ip: str) -> bool:
-    """Can a controller bind (ip, 50001/tcp) and (ip, 50000/udp)? (Other test runs on this
-    machine may hold an address the shared counter hands out.)"""
-    tcp = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        tcp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        tcp.bind((ip, 50001))
-        udp.bind((ip, 50000))
-    except OSError:
-        return False
-    finally:
-        tcp.close()
-        udp.close()
-    return True
 
 
 _candidates = itertools.count(os.getpid() % 5000)
@@ -57,15 +40,9 @@ def free_loopback() -> str:
     for _ in range(500):
         n = next(_candidates) % 10_000
         ip = f"127.0.{200 + n // 250}.{n % 250 + 2}"
-        if ports_free(ip):
+        if controller_ports_free(ip):
             return ip
     raise RuntimeError("no free loopback address for an emulated arm")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def address(d: Daemon) -> tuple[str, int]:

@@ -29,6 +29,7 @@ from emulator.plants import MujocoPlant
 from emulator.server import build_arm
 from fuzz.seeds import captures
 from protocol.lab import ImpairmentSpec
+from protocol.ports import free_port
 from protocol.wire import (
     ConfigurationAddress,
     ErrorState,
@@ -235,7 +236,7 @@ def test_an_overrunning_tick_does_not_starve_the_daemon() -> None:
     (faulthandler: plants.py step ← firmware.py tick ← server.py _run_tick ← _on_tick_timer).
     Fixed meanwhile (server.py MAX_CATCH_UP); kept as the regression test, with every tick
     slowed to 3 ms against the 2 ms period."""
-    ip, port = harness.next_address(), harness.free_tcp_port()
+    ip, port = harness.next_address(), free_port()
     proc = _slow_tick_daemon(ip, port)
     try:
         assert proc.stderr is not None

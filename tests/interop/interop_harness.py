@@ -33,9 +33,10 @@ from typing import Any, TypeVar
 
 import msgpack
 
+from protocol.ports import controller_ports_free, free_port
+from protocol.wire import TCP_PORT
+
 REPO = Path(__file__).resolve().parents[2]
-TCP_PORT = 50001
-UDP_PORT = 50000
 START_TIMEOUT_S = 20.0
 """Importing MuJoCo and building the model takes a second or two on a cold cache."""
 STOP_TIMEOUT_S = 1.0
@@ -47,38 +48,15 @@ T = TypeVar("T")
 _addresses = itertools.count(21)
 
 
-def _ports_free(ip: str) -> bool:
-    """Can (ip, 50001/tcp) and (ip, 50000/udp) be bound? Binding is not a client connection."""
-    tcp = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        # Like asyncio's start_server: TIME_WAIT leftovers do not block, a listener does.
-        tcp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        tcp.bind((ip, TCP_PORT))
-        udp.bind((ip, UDP_PORT))
-    except OSError:
-        return False
-    finally:
-        tcp.close()
-        udp.close()
-    return True
-
-
 def next_address() -> str:
     """A fresh loopback address per emulator instance whose controller ports are free."""
     for n in _addresses:
         if n > 250:
             break
         ip = f"127.0.0.{n}"
-        if _ports_free(ip):
+        if controller_ports_free(ip):
             return ip
     raise RuntimeError("no free loopback address in 127.0.0.21–250 for an emulator")
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def wait_until(condition: Callable[[], T], timeout: float, what: str, interval: float = 0.005) -> T:
@@ -225,7 +203,7 @@ def _die_with_parent() -> None:
 
 
 def _spawn(ip: str, args: tuple[str, ...]) -> Emulator:
-    lab_port = free_tcp_port()
+    lab_port = free_port()
     command = [sys.executable, "-m", "emulator", "--arm-ip", ip, "--lab-port", str(lab_port)]
     process = subprocess.Popen(
         [*command, *args],

@@ -13,7 +13,9 @@ import socket
 from collections.abc import Callable
 
 import pytest
-from interop_harness import STOP_TIMEOUT_S, TCP_PORT, UDP_PORT, Arm, Emulator, wait_until
+from interop_harness import STOP_TIMEOUT_S, Arm, Emulator, wait_until
+
+from protocol.wire import TCP_PORT, UDP_PORT
 
 ta = pytest.importorskip(
     "trossen_arm", reason="vendor driver trossen_arm not importable (no wheel for this platform)"
