@@ -93,18 +93,19 @@ def _command_vector(cmd: RobotInput) -> np.ndarray:
 
 
 async def fixed_rate(
-    period_s: float, count: int, start_in_s: float = 0.02
+    period_s: float, count: int, start_in_s: float = 0.02, *, start_at: float | None = None
 ) -> AsyncGenerator[tuple[int, float, int], None]:
     """Host ticks k = 0 … count−1 on absolute deadlines t0 + k·period, paced by a timerfd.
 
-    Yields (k, lateness_s, missed): a late wake-up skips the deadlines it slept through (k
-    jumps past them, and `missed` counts them) rather than running them back to back.
+    t0 is `start_at` (monotonic) if given, else `start_in_s` from now. Yields (k, lateness_s,
+    missed): a late wake-up skips the deadlines it slept through (k jumps past them, and
+    `missed` counts them) rather than running them back to back.
     """
     loop = asyncio.get_running_loop()
     timer = TimerFd()
     woke = asyncio.Event()
     loop.add_reader(timer.fd, woke.set)
-    t0 = time.monotonic() + start_in_s
+    t0 = time.monotonic() + start_in_s if start_at is None else start_at
     timer.arm(t0, period_s)
     try:
         k = 0
@@ -236,10 +237,18 @@ class HostLoop:
                 return
             await self.lab.advance(self.period_s, expect_inputs=driver.stats.sent)
 
+    async def _first_deadline(self) -> float:
+        """When the first realtime tick is due, on the monotonic clock (after priming).
+
+        20 ms from now; a loop that locks its phase to the controller's ticks overrides it.
+        """
+        return time.monotonic() + 0.02
+
     async def _run_realtime(self, steps: int, trace: Trace) -> None:
         driver = self.driver
         last: Reception | None = await self._prime()
-        async with contextlib.aclosing(fixed_rate(self.period_s, steps)) as ticks:
+        ticks = fixed_rate(self.period_s, steps, start_at=await self._first_deadline())
+        async with contextlib.aclosing(ticks):
             async for k, late, missed in ticks:
                 trace.deadline_misses += missed
                 arrived = driver.drain()  # outputs since the last tick still count

@@ -44,7 +44,7 @@ from client.experiments.metrics import diverged  # noqa: E402
 from client.experiments.session import Session  # noqa: E402
 from client.joint_control import JointStateFeedback  # noqa: E402
 from client.lab import LabClient  # noqa: E402
-from client.loop import HostLoop, Observation, Trace  # noqa: E402
+from client.loop import HostLoop, Observation  # noqa: E402
 from protocol.lab import ImpairmentSpec  # noqa: E402
 from protocol.timerfd import TimerFd  # noqa: E402
 from protocol.wire import Mode, RobotInput  # noqa: E402
@@ -114,8 +114,8 @@ async def grid_phase(driver: ArmDriver, firmware_period: float, polls: int = 10)
 class PhaseLockedLoop(HostLoop):
     """The proposed `HostLoop._run_realtime` change: host ticks just after firmware ticks.
 
-    Identical to `client.loop.HostLoop._run_realtime` except for `t0`, which is chosen so
-    each poll reaches the controller `margin_s` after a firmware tick: the poll finds a sample
+    `client.loop.HostLoop` with its first deadline chosen (after priming) so each poll
+    reaches the controller `margin_s` after a firmware tick: the poll finds a sample
     just published, and the command it leads to arrives well before the next tick latches —
     one firmware tick of extra delay on every host tick, never two.
     """
@@ -123,41 +123,11 @@ class PhaseLockedLoop(HostLoop):
     firmware_period_s: float = 0.002
     margin_s: float = 0.0001
 
-    async def _run_realtime(self, steps: int, trace: Trace) -> None:
-        loop = asyncio.get_running_loop()
-        driver = self.driver
-        grid = await grid_phase(driver, self.firmware_period_s)
-        timer = TimerFd()
-        woke = asyncio.Event()
-        loop.add_reader(timer.fd, woke.set)
-        last: Reception | None = await self._prime()
+    async def _first_deadline(self) -> float:
+        grid = await grid_phase(self.driver, self.firmware_period_s)
         start = time.monotonic() + 0.02
-        t0 = grid + math.ceil((start - grid) / self.firmware_period_s) * self.firmware_period_s
-        t0 += self.margin_s
-        timer.arm(t0, self.period_s)
-        try:
-            k = 0
-            while k < steps:
-                await woke.wait()
-                woke.clear()
-                expirations = timer.expirations()
-                if expirations == 0:
-                    continue
-                if expirations > 1:
-                    trace.deadline_misses += expirations - 1
-                    k += expirations - 1
-                late = time.monotonic() - (t0 + k * self.period_s)
-                arrived = driver.drain()
-                driver.poll()
-                with contextlib.suppress(ConnectionLost):
-                    await driver.wait_output(0.4 * self.period_s)
-                last = self._step(k, trace, arrived + driver.drain(), last, late)
-                if last is None:
-                    return
-                k += 1
-        finally:
-            loop.remove_reader(timer.fd)
-            timer.close()
+        period = self.firmware_period_s
+        return grid + math.ceil((start - grid) / period) * period + self.margin_s
 
 
 def fractional_rho(K: np.ndarray, delay_s: float, dt: float) -> float:
