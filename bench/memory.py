@@ -15,9 +15,9 @@ import sys
 from typing import Any
 
 from . import Options, Row, register
-from .procs import child, connect_holding, daemon, free_ips, memory_kb
+from .procs import child, daemon, free_ips, memory_kb
 from .rtt import SIM_VERSION, _sim_argv
-from .scale import CLIENT_HZ, _drive
+from .scale import drive_for
 
 ARMS = (1, 8)
 TARGET_MB = 150.0
@@ -37,22 +37,6 @@ def _row(name: str, kind: str, kb: dict[str, int], **extra: Any) -> Row:
     }
 
 
-async def _warm(ips: list[str], seconds: float) -> None:
-    stop = asyncio.Event()
-    drivers = [await connect_holding(ip) for ip in ips]
-    try:
-        tasks = [
-            asyncio.create_task(_drive(d, h, i / len(ips) / CLIENT_HZ, stop))
-            for i, (d, h) in enumerate(drivers)
-        ]
-        await asyncio.sleep(seconds)
-        stop.set()
-        await asyncio.gather(*tasks)
-    finally:
-        for d, _h in drivers:
-            await d.close()
-
-
 async def _measure(opts: Options) -> list[Row]:
     warm_s = 2.0 if opts.quick else 5.0
     ips = free_ips(max(ARMS) + 1, FIRST_IP)
@@ -60,7 +44,7 @@ async def _measure(opts: Options) -> list[Row]:
     for n in ARMS:
         async with daemon(ips[:n], "wxai", stop_timeout_s=3.0) as d:
             try:
-                await _warm(ips[:n], warm_s)
+                await drive_for(ips[:n], warm_s)
                 warm = "complete"
             except (TimeoutError, ConnectionError, OSError, RuntimeError) as exc:
                 # An overloaded host: the daemon's loop fell behind; its footprint still counts.
@@ -88,7 +72,7 @@ async def _measure(opts: Options) -> list[Row]:
         sim_argv[-1] = str(free_port(ips[-1]))
         with contextlib.suppress(RuntimeError):
             async with child("trossen-arm-sim", sim_argv, lambda line: "Listening on" in line) as c:
-                await _warm(ips[-1:], warm_s)
+                await drive_for(ips[-1:], warm_s)
                 rows.append(
                     _row(f"trossen-arm-sim {SIM_VERSION}, 1 arm", "baseline", memory_kb(c.pid))
                 )

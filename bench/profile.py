@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from .procs import connect_holding, daemon, free_ips
-from .scale import CLIENT_HZ, _drive
+from .scale import CLIENT_HZ, drive_for
 
 RESULTS = Path(__file__).resolve().parent / "results"
 IDLE_LEAF = "EpollSelector.select "
@@ -102,17 +102,7 @@ def _interesting(name: str) -> bool:
 
 async def _load(kind: str, ips: list[str], seconds: float) -> None:
     if kind == "tick":
-        stop = asyncio.Event()
-        drivers = [await connect_holding(ip) for ip in ips]
-        tasks = [
-            asyncio.create_task(_drive(d, h, i / len(ips) / CLIENT_HZ, stop))
-            for i, (d, h) in enumerate(drivers)
-        ]
-        await asyncio.sleep(seconds)
-        stop.set()
-        await asyncio.gather(*tasks)
-        for d, _h in drivers:
-            await d.close()
+        await drive_for(ips, seconds)
         return
     from .rtt import _block
 

@@ -26,6 +26,7 @@ import asyncio
 import contextlib
 import math
 import os
+import sys
 import time
 from typing import Any
 
@@ -54,22 +55,38 @@ LAB_TIMEOUT_S = 30.0
 
 
 async def _drive(driver: Any, hold: Any, offset_s: float, stop: asyncio.Event) -> None:
-    """100 Hz from `offset_s` on: a poll and a command per tick; replies handled by the driver."""
-    period = 1.0 / CLIENT_HZ
-    t0 = time.monotonic() + offset_s
-    k = 0
-    while not stop.is_set():
-        now = time.monotonic()
-        if now > t0 + (k + 1) * period:
-            k = int((now - t0) / period)  # late by more than a period: skip, never burst
-        delay = t0 + k * period - now
-        if delay > 0:
-            await asyncio.sleep(delay)
-        driver.poll()
-        driver.send(hold)
-        k += 1
-        if k % 64 == 0:
-            driver.drain()  # the driver keeps receptions until drained
+    """100 Hz from `offset_s` on: a poll and a command per tick; replies handled by the driver.
+
+    On the host loop's own ticker: a late wake-up skips the ticks it slept through, never bursts.
+    """
+    from client.loop import fixed_rate
+
+    ticks = fixed_rate(1.0 / CLIENT_HZ, sys.maxsize, start_in_s=offset_s)
+    async with contextlib.aclosing(ticks):
+        async for k, _late, _missed in ticks:
+            if stop.is_set():
+                return
+            driver.poll()
+            driver.send(hold)
+            if (k + 1) % 64 == 0:
+                driver.drain()  # the driver keeps receptions until drained
+
+
+async def drive_for(ips: list[str], seconds: float) -> None:
+    """Every arm held at 100 Hz (phases spread over the period) for `seconds`, then closed."""
+    stop = asyncio.Event()
+    drivers = [await connect_holding(ip) for ip in ips]
+    try:
+        tasks = [
+            asyncio.create_task(_drive(d, h, i / len(ips) / CLIENT_HZ, stop))
+            for i, (d, h) in enumerate(drivers)
+        ]
+        await asyncio.sleep(seconds)
+        stop.set()
+        await asyncio.gather(*tasks)
+    finally:
+        for d, _h in drivers:
+            await d.close()
 
 
 class Overloaded(Exception):
