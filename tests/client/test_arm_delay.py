@@ -4,18 +4,18 @@ the emulator's uplink delay while the arm tracks the quintic, beside the delayed
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from contextlib import AbstractAsyncContextManager
 
 import pytest
 
 from client.experiments.arm import ArmLab, ArmSettings, Context, format_table, run_delay
 
-Emulator = Callable[..., Any]
-"""The conftest fixture: `async with emulator(*argv) as daemon`."""
+WxaiLab = Callable[[], AbstractAsyncContextManager[ArmLab]]
+"""The conftest fixture: `async with wxai_lab() as lab`."""
 
 
 @pytest.mark.slow
-async def test_critical_delays(emulator: Emulator) -> None:
+async def test_critical_delays(wxai_lab: WxaiLab) -> None:
     settings = ArmSettings(
         move_s=1.5,
         track_lead_s=0.3,
@@ -23,13 +23,8 @@ async def test_critical_delays(emulator: Emulator) -> None:
         max_delay_ms=40.0,
         delay_controllers=("lqr", "pd", "vendor"),
     )
-    async with emulator("--plant", "wxai", "--clock", "virtual", "--payload-kg", "0.2") as daemon:
-        lab_host, lab_port = daemon.lab_address
-        lab = await ArmLab.open(daemon.arms[0].ip, lab_host, lab_port, "virtual")
-        try:
-            result = await run_delay(Context(lab, settings))
-        finally:
-            await lab.close()
+    async with wxai_lab() as lab:
+        result = await run_delay(Context(lab, settings))
     print(format_table(result))
     rows = {row["controller"]: row for row in result["rows"]}
     lqr, pd, vendor = rows["lqr"], rows["pd"], rows["vendor"]

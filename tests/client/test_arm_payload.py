@@ -3,27 +3,22 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from contextlib import AbstractAsyncContextManager
 
 import numpy as np
 import pytest
 
 from client.experiments.arm import ArmLab, ArmSettings, Context, format_table, run_payload
 
-Emulator = Callable[..., Any]
-"""The conftest fixture: `async with emulator(*argv) as daemon`."""
+WxaiLab = Callable[[], AbstractAsyncContextManager[ArmLab]]
+"""The conftest fixture: `async with wxai_lab() as lab`."""
 
 
 @pytest.mark.slow
-async def test_recomputing_restores_the_settling_time(emulator: Emulator) -> None:
-    async with emulator("--plant", "wxai", "--clock", "virtual", "--payload-kg", "0.2") as daemon:
-        lab_host, lab_port = daemon.lab_address
-        lab = await ArmLab.open(daemon.arms[0].ip, lab_host, lab_port, "virtual")
-        try:
-            result = await run_payload(Context(lab, ArmSettings()))
-            status = await lab.lab.status(arm=0)
-        finally:
-            await lab.close()
+async def test_recomputing_restores_the_settling_time(wxai_lab: WxaiLab) -> None:
+    async with wxai_lab() as lab:
+        result = await run_payload(Context(lab, ArmSettings()))
+        status = await lab.lab.status(arm=0)
     print(format_table(result))
     assert result["payload_before_kg"] == 0.2 and result["payload_after_kg"] == 0.5
     rows = {row["controller"]: row for row in result["rows"]}

@@ -3,23 +3,18 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from contextlib import AbstractAsyncContextManager
 
 from client.experiments.arm import ArmLab, ArmSettings, Context, format_table, run_track
 
-Emulator = Callable[..., Any]
-"""The conftest fixture: `async with emulator(*argv) as daemon`."""
+WxaiLab = Callable[[], AbstractAsyncContextManager[ArmLab]]
+"""The conftest fixture: `async with wxai_lab() as lab`."""
 
 
-async def test_tvlqr_tracks_better_than_the_hover_lqr(emulator: Emulator) -> None:
+async def test_tvlqr_tracks_better_than_the_hover_lqr(wxai_lab: WxaiLab) -> None:
     settings = ArmSettings(move_s=1.5, track_lead_s=0.3, track_tail_s=0.7)
-    async with emulator("--plant", "wxai", "--clock", "virtual", "--payload-kg", "0.2") as daemon:
-        lab_host, lab_port = daemon.lab_address
-        lab = await ArmLab.open(daemon.arms[0].ip, lab_host, lab_port, "virtual")
-        try:
-            result = await run_track(Context(lab, settings))
-        finally:
-            await lab.close()
+    async with wxai_lab() as lab:
+        result = await run_track(Context(lab, settings))
     print(format_table(result))
     rows = {row["controller"]: row for row in result["rows"]}
     assert list(rows) == ["lqr", "lqr+ff", "tvlqr", "pd+ff", "vendor"]

@@ -24,7 +24,7 @@ from protocol.ports import free_port
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
 Emulator = Callable[..., Any]
-"""`lone_emulator`: `async with lone_emulator(*flags) as daemon`."""
+"""The conftest fixture: `async with emulator(*flags) as daemon`."""
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")
 FLOAT32_ATOL = 1e-7
 """Positions cross the wire as float32: one ulp at 0.05 rad is 3.7e-9, so a few dozen ulps."""
@@ -56,11 +56,9 @@ def positions(path: Path, run: str) -> np.ndarray:
     return values.flatten().to_numpy().reshape(len(table), -1)[:, 0]
 
 
-async def test_augmented_settles_where_naive_diverges(
-    lone_emulator: Emulator, tmp_path: Path
-) -> None:
+async def test_augmented_settles_where_naive_diverges(emulator: Emulator, tmp_path: Path) -> None:
     out, rrd = tmp_path / "augmented.json", tmp_path / "augmented.rrd"
-    async with lone_emulator(*VIRTUAL) as daemon:
+    async with emulator(*VIRTUAL) as daemon:
         await cli("augmented", "--delay-ms", "80", *target(daemon), "--json", str(out),
                   "--rerun", f"save:{rrd}")  # fmt: skip
     result = json.loads(out.read_text())
@@ -83,11 +81,9 @@ async def test_augmented_settles_where_naive_diverges(
     assert np.abs(q_und[d] - q_und[0]) > 1e-4  # the shift is visible: the step moved by then
 
 
-async def test_latency_reports_the_virtual_round_trip(
-    lone_emulator: Emulator, tmp_path: Path
-) -> None:
+async def test_latency_reports_the_virtual_round_trip(emulator: Emulator, tmp_path: Path) -> None:
     out = tmp_path / "latency.json"
-    async with lone_emulator(*VIRTUAL) as daemon:
+    async with emulator(*VIRTUAL) as daemon:
         async with LabClient(*daemon.lab_address) as lab:
             await lab.set_impairment(ImpairmentSpec(delay_ms=20.0), "both")
         await cli("latency", "--seconds", "2", *target(daemon), "--json", str(out))
@@ -102,11 +98,9 @@ async def test_latency_reports_the_virtual_round_trip(
     assert implied["largest_safe_gain_set"]["R"] == 0.015625  # 60 ms > 40 ms > 30 ms
 
 
-async def test_latency_in_realtime_measures_wall_clock(
-    lone_emulator: Emulator, tmp_path: Path
-) -> None:
+async def test_latency_in_realtime_measures_wall_clock(emulator: Emulator, tmp_path: Path) -> None:
     out = tmp_path / "latency.json"
-    async with lone_emulator("--plant", "double-integrator") as daemon:
+    async with emulator("--plant", "double-integrator") as daemon:
         await cli("latency", "--clock", "realtime", "--seconds", "1", *target(daemon),
                   "--json", str(out))  # fmt: skip
     result = json.loads(out.read_text())
@@ -117,10 +111,10 @@ async def test_latency_in_realtime_measures_wall_clock(
 
 
 async def test_bryson_shows_the_design_and_the_checkpoints(
-    lone_emulator: Emulator, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    emulator: Emulator, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "bryson.json"
-    async with lone_emulator(*VIRTUAL) as daemon:
+    async with emulator(*VIRTUAL) as daemon:
         await cli("bryson", *target(daemon), "--json", str(out))
     result = json.loads(out.read_text())
     np.testing.assert_allclose(result["Q"], [[400.0, 0.0], [0.0, 1.0]])  # 1/0.05² in floats
@@ -137,11 +131,9 @@ async def test_bryson_shows_the_design_and_the_checkpoints(
         assert fact in table
 
 
-async def test_rerun_connect_to_nobody_does_not_stall(
-    lone_emulator: Emulator, tmp_path: Path
-) -> None:
+async def test_rerun_connect_to_nobody_does_not_stall(emulator: Emulator, tmp_path: Path) -> None:
     dead = f"rerun+http://127.0.0.1:{free_port()}/proxy"
-    async with lone_emulator(*VIRTUAL) as daemon:
+    async with emulator(*VIRTUAL) as daemon:
         # The baseline imports rerun and writes traces too: only the 5 s blocks would differ.
         saved = await cli("augmented", *target(daemon), "--rerun", f"save:{tmp_path / 'a.rrd'}")
         out = tmp_path / "dead.json"

@@ -27,7 +27,7 @@ from protocol.ports import free_port
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
 Emulator = Callable[..., Any]
-"""`lone_emulator`: `async with lone_emulator(*flags) as daemon`."""
+"""The conftest fixture: `async with emulator(*flags) as daemon`."""
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")
 TICKS = 300
 """The bryson experiment's one step response: 3 s at 100 Hz."""
@@ -92,12 +92,12 @@ async def stand_in(*args: str) -> AsyncIterator[subprocess.Popen[bytes]]:
 
 
 async def test_served_history_reaches_a_viewer_started_after_the_run(
-    lone_emulator: Emulator, tmp_path: Path
+    emulator: Emulator, tmp_path: Path
 ) -> None:
     port = free_port()
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     pulled = tmp_path / "pulled.rrd"
-    async with lone_emulator(*VIRTUAL) as daemon:
+    async with emulator(*VIRTUAL) as daemon:
         cli = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "client", "bryson", *target(daemon), "--rerun", f"serve:{port}",
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
@@ -120,9 +120,7 @@ async def test_served_history_reaches_a_viewer_started_after_the_run(
     assert rows_per_signal(pulled)["/signals/position"] == TICKS
 
 
-async def test_connect_delivers_to_a_listening_viewer(
-    lone_emulator: Emulator, tmp_path: Path
-) -> None:
+async def test_connect_delivers_to_a_listening_viewer(emulator: Emulator, tmp_path: Path) -> None:
     port = free_port()
     live = tmp_path / "live.rrd"
 
@@ -132,7 +130,7 @@ async def test_connect_delivers_to_a_listening_viewer(
 
     async with stand_in("--save", str(live), "--port", str(port)):
         await until(listening, 30, "the stand-in viewer's port")
-        async with lone_emulator(*VIRTUAL) as daemon:
+        async with emulator(*VIRTUAL) as daemon:
             await asyncio.to_thread(
                 _cli,
                 [
