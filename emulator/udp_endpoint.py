@@ -86,17 +86,25 @@ class UdpEndpoint:
             return
         self._connected, self.peer = sock, endpoint
         if self._loop is not None:
-            self._loop.add_reader(sock.fileno(), self.drain, self._batch)
+            self._loop.add_reader(sock.fileno(), self._drain_connected)
 
-    def drain(self, limit: int = 4096) -> int:
-        """Handle the datagrams already queued (at most `limit`, the driver's first)."""
+    def drain(self, limit: int = 4096, *, open_socket: bool = True) -> int:
+        """Handle the datagrams already queued (at most `limit`, the driver's first).
+
+        The connected socket's own wake-up reads only it: the open one has its own reader,
+        and an empty read per driver datagram would be a wasted syscall on the reply path.
+        """
         count = 0
         if self._connected is not None:
             count = self._read(self._connected, limit)
-        count += self._read(self.sock, limit - count)
+        if open_socket:
+            count += self._read(self.sock, limit - count)
         if count:
             self._on_batch()
         return count
+
+    def _drain_connected(self) -> None:
+        self.drain(self._batch, open_socket=False)
 
     def _read(self, sock: socket.socket, limit: int) -> int:
         count = errors = 0

@@ -115,3 +115,18 @@ def test_a_second_daemon_on_the_same_address_still_cannot_bind(port: Port) -> No
         UdpEndpoint(endpoint.ip, endpoint.port, lambda d, a: None, lambda: None)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as plain, pytest.raises(OSError):
         plain.bind((endpoint.ip, endpoint.port))
+
+
+def test_the_driver_socket_alone_can_be_read(port: Port) -> None:
+    endpoint, got = port  # what the connected socket's own wake-up does
+    with client() as driver, client() as stranger:
+        endpoint.follow(driver.getsockname())
+        stranger.sendto(b"stranger", (endpoint.ip, endpoint.port))
+        driver.sendto(b"driver", (endpoint.ip, endpoint.port))
+        while not got:
+            endpoint.drain(open_socket=False)
+        assert endpoint.drain(open_socket=False) == 0
+        assert got == [(b"driver", driver.getsockname())]
+        while len(got) < 2:
+            endpoint.drain()
+        assert got[1] == (b"stranger", stranger.getsockname())
