@@ -27,7 +27,8 @@ TOKEN_ENV = "INERVE_LAB_TOKEN"
 class ArmConfig:
     ip: str = "127.0.0.1"
     plant: str = "wxai"
-    payload_kg: float = 0.2
+    payload_kg: float = 0.0
+    """None by default, as the vendor ships the arm: an experiment that needs a payload sets it."""
     end_effector: str = "wxai_v0_follower"
     uplink: ImpairmentSpec = ImpairmentSpec()
     downlink: ImpairmentSpec = ImpairmentSpec()
@@ -42,6 +43,8 @@ class DaemonConfig:
     lab_host: str = "127.0.0.1"
     lab_port: int = LAB_PORT
     lab_token: str | None = None
+    lab_enabled: bool = True
+    """False: only the controller's own ports, as on hardware (`--no-lab`)."""
     seed: int = 0
     watchdog: str = "hold"
     watchdog_ms: float = 100.0
@@ -60,6 +63,7 @@ _SIMPLE = (
     "lab_host",
     "lab_port",
     "lab_token",
+    "lab_enabled",
     "seed",
     "watchdog",
     "watchdog_ms",
@@ -260,7 +264,11 @@ def parser() -> argparse.ArgumentParser:
         "counters per address; the driver's ports are fixed, so each arm needs its own)",
     )
     p.add_argument("--plant", choices=PLANTS, help="physics behind the controller (default wxai)")
-    p.add_argument("--payload-kg", type=float, help="mass at the tool (default 0.2)")
+    p.add_argument(
+        "--payload-kg",
+        type=float,
+        help="mass at the tool that the controller is not told of (default 0, as shipped)",
+    )
     p.add_argument("--end-effector", help="boot end effector (default wxai_v0_follower)")
     p.add_argument(
         "--clock",
@@ -275,6 +283,13 @@ def parser() -> argparse.ArgumentParser:
         "--lab-host",
         help="lab control plane address (default 127.0.0.1; any non-loopback address needs "
         "--lab-token)",
+    )
+    p.add_argument(
+        "--no-lab",
+        dest="lab_enabled",
+        action="store_false",
+        default=None,
+        help="serve only the controller's ports (TCP 50001, UDP 50000), as a real arm does",
     )
     p.add_argument("--lab-port", type=int, help=f"lab control plane port (default {LAB_PORT})")
     p.add_argument(
@@ -370,7 +385,7 @@ def merge(table: dict[str, Any], args: argparse.Namespace) -> DaemonConfig:
         plant=args.plant or top.get("plant", "wxai"),
         payload_kg=args.payload_kg
         if args.payload_kg is not None
-        else float(top.get("payload_kg", 0.2)),
+        else float(top.get("payload_kg", 0.0)),
         end_effector=args.end_effector or top.get("end_effector", "wxai_v0_follower"),
     )
     entries: list[dict[str, Any]]

@@ -286,18 +286,19 @@ class Daemon:
                 functools.partial(self._serve_tcp, arm), arm.ip, self.config.tcp_port
             )
             self._servers.append(server)
-        lab = await asyncio.start_server(
-            self._serve_lab, self.config.lab_host, self.config.lab_port
-        )
-        self._servers.append(lab)
-        self.lab_address = lab.sockets[0].getsockname()[:2]
+        if self.config.lab_enabled:
+            lab = await asyncio.start_server(
+                self._serve_lab, self.config.lab_host, self.config.lab_port
+            )
+            self._servers.append(lab)
+            self.lab_address = lab.sockets[0].getsockname()[:2]
         if not self.virtual:
             self._start_realtime(loop)
         log.info(
-            "serving %d arm(s) on %s, lab on %s:%d, %s clock at %g Hz, firmware %s",
+            "serving %d arm(s) on %s, lab %s, %s clock at %g Hz, firmware %s",
             len(self.arms),
             ", ".join(a.ip for a in self.arms),
-            *self.lab_address,
+            f"on {self.lab_address[0]}:{self.lab_address[1]}" if self.lab_address else "off",
             self.config.clock,
             self.config.rate_hz,
             self.config.firmware,

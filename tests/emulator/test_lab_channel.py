@@ -18,6 +18,7 @@ from client.lab import LabClient, LabError
 from emulator.config import TOKEN_ENV, load
 from emulator.server import LoopTiming
 from protocol.lab import MAX_LAB_MESSAGE
+from protocol.ports import free_port
 from protocol.wire import Mode
 
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")
@@ -319,3 +320,15 @@ async def test_reset_clears_faults_and_errors_and_brings_the_arm_to_rest() -> No
     assert after["error_state"] == "none" and after["positions"] == [0.0] * 7
     assert after["faults"]["stuck"] == [] and after["faults"]["free_spin"] == []
     assert after["modes"] == ["idle"] * 7
+
+
+async def test_no_lab_serves_only_the_controller_ports() -> None:
+    """`--no-lab`: like a real arm, nothing answers on the lab port; the controller serves."""
+    lab_port = free_port()
+    async with daemon("--no-lab", "--lab-port", str(lab_port), "--clock", "virtual") as d:
+        assert d.lab_address is None
+        with pytest.raises(OSError):
+            await asyncio.open_connection("127.0.0.1", lab_port)
+        driver = ArmDriver(d.arms[0].ip)
+        await driver.connect()
+        await driver.close()

@@ -314,10 +314,10 @@ def test_external_effort_zero_holds_the_arm_without_payload(
 
 
 def test_external_effort_zero_sags_with_an_unknown_payload(
-    emulator: Emulator, connect: Callable[..., Arm]
+    start_emulator: Callable[..., Emulator], connect: Callable[..., Arm]
 ) -> None:
-    """The default 0.2 kg at the tool is not in the controller's model: the hold sags."""
-    arm = connect(emulator)
+    """0.2 kg at the tool that the controller was not told of: the hold sags."""
+    arm = connect(start_emulator("--payload-kg", "0.2"))
     worst, error = _external_effort_hold(arm)
     print(
         f"external effort, 0.2 kg unknown payload: max |Δq| over 2 s = "
@@ -387,10 +387,13 @@ def test_nan_input_latches_robot_input_infinite_and_clears(
 
 
 def test_step_beyond_the_velocity_limit_latches_joint_limit_exceeded(
-    emulator: Emulator, connect: Callable[..., Arm]
+    start_emulator: Callable[..., Emulator], connect: Callable[..., Arm]
 ) -> None:
-    """A 2.5 rad step in 0 s on joint 0 overshoots its velocity limit (tolerance 0)."""
-    arm = connect(emulator)
+    """A 2.5 rad step in 0 s on joint 0 overshoots its velocity limit (tolerance 0).
+
+    With 0.2 kg at the tool the base's swing overshoots; the bare arm's reaches the limit
+    within 0.01 rad/s and stays under it (see the emulator's notes on limit trips)."""
+    arm = connect(start_emulator("--payload-kg", "0.2"))
     driver = arm.driver
     arm.move_to(POSE)
     driver.set_joint_position(0, POSE[0] + 2.5, 0.0, False)
