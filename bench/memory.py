@@ -3,7 +3,7 @@
 Each daemon is fresh, every arm driven at 100 Hz (poll + command) for a warm-up before
 VmRSS is read from /proc/<pid>/status (VmHWM, the peak, beside it). Two baselines, measured
 the same way in the same run: the interpreter with the daemon's imports and nothing built
-(`import emulator.server`, which brings numpy and mujoco), and `trossen-arm-sim` serving one
+(`import emulator.io.daemon`, which brings numpy and mujoco), and `trossen-arm-sim` serving one
 client, when installed.
 """
 
@@ -22,7 +22,7 @@ from .scale import drive_for
 ARMS = (1, 8)
 TARGET_MB = 150.0
 FIRST_IP = 120
-IMPORTS = "import emulator.server, sys; print('ready', flush=True); sys.stdin.read()"
+IMPORTS = "import emulator.io.daemon, sys; print('ready', flush=True); sys.stdin.read()"
 
 
 def _row(name: str, kind: str, kb: dict[str, int], **extra: Any) -> Row:

@@ -242,7 +242,7 @@ def _lateness(timing: dict[str, Any]) -> dict[str, Any]:
 
 def _build_arm(plant: str, ip: str = BASELINE_IP) -> Any:
     from emulator import config
-    from emulator.server import build_arm
+    from emulator.core.assemble import build_arm
 
     cfg = config.load(["--arm-ip", ip, "--payload-kg", "0", "--plant", plant])
     return build_arm(cfg.arms[0], cfg, 0)

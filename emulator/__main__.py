@@ -14,8 +14,8 @@ import signal
 import sys
 
 from .config import DaemonConfig, load
-from .logs import configure_logging
-from .server import Daemon
+from .io.daemon import Daemon
+from .io.logs import configure_logging
 
 
 async def serve(config: DaemonConfig) -> None:

@@ -9,7 +9,7 @@ from contextlib import asynccontextmanager
 import pytest
 
 from emulator.config import load
-from emulator.server import Daemon
+from emulator.io import Daemon
 from protocol.ports import controller_ports_free, free_port
 
 

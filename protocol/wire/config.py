@@ -71,7 +71,7 @@ class JointLimit:
 
 @dataclass(frozen=True)
 class JointCharacteristic:
-    """Per-joint calibration; see the vendor's friction model in `emulator.firmware`."""
+    """Per-joint calibration; see the vendor's friction model in `emulator.core.drives`."""
 
     effort_correction: float
     friction_transition_velocity: float

@@ -22,7 +22,7 @@ import numpy as np
 from client.driver import ArmDriver, Reception
 from client.lab import LabClient
 from emulator.config import load
-from emulator.server import Daemon
+from emulator.io import Daemon
 from protocol.ports import controller_ports_free, free_port
 from protocol.wire import JointInput, Mode, RobotInput, RobotOutput
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from emulator.config import load
-from emulator.server import build_arm
+from emulator.core.assemble import build_arm
 from protocol.wire import (
     ConfigurationAddress,
     ErrorState,

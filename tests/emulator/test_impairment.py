@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import ndtri
 
-from emulator.impairment import T_MAX, T_MIN, ImpairedLink, Scheduled
+from emulator.core.impairment import T_MAX, T_MIN, ImpairedLink, Scheduled
 from protocol.lab import DISTRIBUTIONS, ImpairmentSpec
 
 PERIOD = 0.002  # the driver's 500 Hz

@@ -16,7 +16,7 @@ from lockstep import Lockstep, address, daemon, efforts, positions
 from client.driver import ArmDriver
 from client.lab import LabClient, LabError
 from emulator.config import TOKEN_ENV, load
-from emulator.server import LoopTiming
+from emulator.core.timing import LoopTiming
 from protocol.lab import MAX_LAB_MESSAGE
 from protocol.ports import free_port
 from protocol.wire import Mode
@@ -159,7 +159,7 @@ async def test_joints_topic_streams_ground_truth_per_arm_at_the_rate() -> None:
 async def test_a_slow_subscriber_loses_samples_not_the_loop(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr("emulator.server.SUBSCRIBER_BUFFER", 64 << 10)
+    monkeypatch.setattr("emulator.io.lab_server.SUBSCRIBER_BUFFER", 64 << 10)
     async with daemon(*VIRTUAL) as d, LabClient(*address(d)) as lab:
         sock = socket.socket()
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)

@@ -15,7 +15,7 @@ from lockstep import address, daemon, poll_until
 
 from client.lab import LabClient
 from emulator.config import TOKEN_ENV
-from emulator.server import Daemon
+from emulator.io import Daemon
 
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")
 

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from emulator.udp_endpoint import Address, UdpEndpoint
+from emulator.io.udp import Address, UdpEndpoint
 from tests.conftest import fresh_loopback
 
 STRANGER_DATAGRAMS = 20_000  # 20 000 × 200 B is far past the 1 MiB receive buffer

@@ -17,7 +17,7 @@ import pytest
 
 from client.driver import ArmDriver
 from client.lab import LabClient
-from emulator import server
+from emulator.io import tcp
 from protocol.lab import pack
 from protocol.wire import MAX_FRAME, ErrorState, frame
 from soak.daemon import Emulator, load
@@ -164,7 +164,7 @@ async def test_a_stalled_frame_is_closed_after_the_bound(
 ) -> None:
     """`SLOW_FRAME_S` (10 s, not configurable; patched to 0.3 s here, the soak measures the
     real one): a frame whose bytes stop coming ends the connection and frees the one slot."""
-    monkeypatch.setattr(server, "SLOW_FRAME_S", 0.3)
+    monkeypatch.setattr(tcp, "SLOW_FRAME_S", 0.3)
     async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
         ip = daemon.arms[0].ip
         reader, writer = await asyncio.open_connection(ip, 50001)

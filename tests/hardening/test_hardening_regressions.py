@@ -22,11 +22,11 @@ from client.driver import ArmDriver, ConnectionLost
 from client.joint_control import JointStateFeedback
 from client.lab import LabClient
 from client.loop import HostLoop
-from emulator import server
-from emulator.arm import Arm
 from emulator.config import load
-from emulator.plants import MujocoPlant
-from emulator.server import build_arm
+from emulator.core.arm import ArmCore
+from emulator.core.assemble import build_arm
+from emulator.core.plants import MujocoPlant
+from emulator.io import tcp
 from fuzz.seeds import captures
 from protocol.lab import ImpairmentSpec
 from protocol.ports import free_port
@@ -44,7 +44,7 @@ from soak.daemon import REPO, Emulator, LabTimeout, harness, kill, lab_call
 HANDSHAKE = bytes([0, 127, 0, 0, 1]) + struct.pack("<H", 40000)
 
 
-def _wxai_arm() -> Arm:
+def _wxai_arm() -> ArmCore:
     config = load(["--arm-ip", "127.0.0.1", "--plant", "wxai"])
     arm = build_arm(config.arms[0], config, 0)
     arm.tcp_payload(HANDSHAKE, 0.0)
@@ -78,7 +78,7 @@ def test_a_description_mujoco_rejects_is_answered_and_changes_nothing(
     assert len(reply) == 1, "every request is answered"
     assert arm.firmware.config.desc == before
     for k in range(5):
-        arm.tick(0.002 * k)
+        arm.firmware.tick(0.002 * k)
     assert np.isfinite(arm.firmware.plant.q).all()
 
 
@@ -110,7 +110,7 @@ async def _closed_within(reader: asyncio.StreamReader, seconds: float) -> bool:
 async def test_a_trickled_frame_is_closed_after_the_bound(
     emulator: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(server, "SLOW_FRAME_S", 0.3)
+    monkeypatch.setattr(tcp, "SLOW_FRAME_S", 0.3)
     async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
         reader, writer = await asyncio.open_connection(daemon.arms[0].ip, 50001)
         writer.write(b"\xc8\x00")  # a 200-byte frame, then one byte per 0.15 s
@@ -134,7 +134,7 @@ async def test_a_trickled_frame_is_closed_after_the_bound(
 
 async def test_one_wakeup_handles_a_bounded_number_of_datagrams(emulator: Any) -> None:
     async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
-        udp = daemon._udp[daemon.arms[0].ip]
+        udp = daemon._udp[0]
         real = udp.sock
 
         class Flooded:
@@ -177,8 +177,9 @@ def test_an_arm_whose_physics_left_float32_still_answers() -> None:
     arm = build_arm(config.arms[0], config, 0)
     arm.tcp_payload(HANDSHAKE, 0.0)
     arm.firmware.plant.q[0] = 1e39  # what a blown-up simulation reports
-    arm.tick(0.0)
-    replies = arm.udp_datagram(b"\x01", ("127.0.0.1", 40000), 0.01)
+    arm.firmware.tick(0.0)
+    replies: list = []
+    arm.receive_datagram(b"\x01", ("127.0.0.1", 40000), 0.01, replies)
     assert len(replies) == 1
 
 
@@ -213,7 +214,7 @@ async def test_foreign_datagrams_do_not_release_the_lockstep_barrier(emulator: A
 def _slow_tick_daemon(ip: str, lab_port: int) -> subprocess.Popen[bytes]:
     """`python -m emulator` whose every firmware tick takes 3 ms (the period is 2 ms)."""
     code = (
-        "import time, emulator.firmware as fw\n"
+        "import time, emulator.core.firmware as fw\n"
         "tick = fw.Firmware.tick\n"
         "def slow(self, now):\n"
         "    time.sleep(0.003)\n"

@@ -112,6 +112,11 @@ class LinkCounters:
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
 
+    def passed_through(self) -> None:
+        """A packet an idle, clean link would have released at once (it was not queued)."""
+        self.submitted += 1
+        self.delivered += 1
+
 
 class ImpairedLink(Generic[T]):
     """A seeded, clock-free model of one direction of a path; see the module docstring."""
@@ -195,6 +200,16 @@ class ImpairedLink(Generic[T]):
             out.append(heapq.heappop(queue)[2])
         self.counters.delivered += len(out)
         return out
+
+    @property
+    def idle(self) -> bool:
+        """Clean, with nothing in flight: `submit` then `due` would hand a packet straight on."""
+        return self._clean and not self._queue
+
+    @property
+    def horizon(self) -> float:
+        """The latest release scheduled so far (-inf after `clear`)."""
+        return self._horizon
 
     def next_release(self) -> float | None:
         return self._queue[0][0] if self._queue else None

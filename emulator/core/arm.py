@@ -1,18 +1,16 @@
-"""One emulated arm: firmware + plant + its two impaired network directions, still sans-IO.
+"""One emulated arm: firmware + plant + its two impaired network directions, sans-IO.
 
-The shell hands it bytes with the time they arrived and sends what it returns; the arm
-decides what reaches the firmware, when, and from whom. Telemetry counters live here
-because only here are both the wire and the firmware visible.
+The station hands it bytes with the time they arrived; the arm decides what reaches the
+firmware, when, and from whom, and puts what leaves into the station's outbox. Telemetry
+counters live here because only here are both the wire and the firmware visible.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import logging
+from collections import deque
 from dataclasses import asdict, dataclass, field
-from ipaddress import IPv4Address
 from typing import Any
-
-import numpy as np
 
 from protocol.errors import ProtocolError
 from protocol.lab import ImpairmentSpec
@@ -31,12 +29,14 @@ from protocol.wire import (
     encode_tcp_reply,
 )
 
+from .events import EndpointChanged, Event, Log
 from .firmware import Firmware
 from .impairment import ImpairedLink, Scheduled
-from .logs import RateLimitedLog
 
 Address = tuple[str, int]
 Datagram = tuple[bytes, Address]
+Outbox = list[tuple[int, bytes, Address]]
+"""(arm index, datagram, destination): what the shell sends."""
 
 
 @dataclass
@@ -58,33 +58,121 @@ class ArmCounters:
 
 
 @dataclass
-class DelayRecord:
-    """One datagram's trip through the uplink, for the lab's ground-truth stream."""
-
-    sent_s: float
-    release_s: float
-    duplicate: bool
-
-
-@dataclass
-class Arm:
+class ArmCore:
+    index: int
     ip: str
     firmware: Firmware
     uplink: ImpairedLink[Datagram]
     downlink: ImpairedLink[Datagram]
-    log: RateLimitedLog
+    events: deque[Event]
+    """The station's event queue (the shell reads it with `next_event`)."""
     counters: ArmCounters = field(default_factory=ArmCounters)
     endpoint: Address | None = None
     tcp_peer: Address | None = None
-    on_uplink: Callable[[Scheduled[Datagram]], None] | None = None
+    boot_ip: str = ""
+    """The address the arm was started on: what a factory reset returns it to."""
+    uplink_records: list[tuple[int, Scheduled[Datagram]]] | None = None
+    """Set while someone subscribed to `datagrams`: (seq, passage) of each uplink datagram."""
+
+    def __post_init__(self) -> None:
+        self.boot_ip = self.boot_ip or self.ip
+
+    def log(self, level: int, event: str, message: str) -> None:
+        self.events.append(Log(level, event, message, self.ip))
+
+    @property
+    def links_idle(self) -> bool:
+        """Both directions clean with nothing in flight: a datagram may skip the links."""
+        return self.uplink.idle and self.downlink.idle
+
+    # --- UDP ------------------------------------------------------------------------------
+
+    def receive_datagram(self, data: bytes, source: Address, now: float, out: Outbox) -> None:
+        """A datagram arrived at the arm's port at `now`; what it causes goes to `out`."""
+        counters = self.counters
+        counters.udp_received += 1
+        if source != self.endpoint:
+            # Dropped before the link: a stranger is not on the driver's path, so he neither
+            # queues behind its delay nor draws from its loss and jitter streams.
+            self._foreign(source)
+            return
+        counters.udp_from_endpoint += 1
+        if self.links_idle and self.uplink_records is None:
+            # Clean both ways with nothing in flight: the links would hand it straight on.
+            self.firmware.publish(now)
+            out.append((self.index, self.answer(data, now), source))
+            counters.udp_sent += 1
+            self.uplink.counters.passed_through()
+            self.downlink.counters.passed_through()
+            return
+        for entry in self.uplink.submit((data, source), now):
+            if self.uplink_records is not None:
+                self.uplink_records.append((self.uplink.counters.submitted, entry))
+        self.release(now, out)
+
+    def release(self, now: float, out: Outbox) -> None:
+        """Deliver what the uplink releases by `now`; send what the downlink releases."""
+        fw = self.firmware
+        fw.publish(now)
+        for entry in self.uplink.due(now):
+            data, source = entry.packet
+            if source != self.endpoint:  # a new handshake while it was on the link
+                self._foreign(source)
+                continue
+            self.downlink.submit((self.answer(data, entry.release_s), source), entry.release_s)
+        for entry in self.downlink.due(now):
+            data, destination = entry.packet
+            out.append((self.index, data, destination))
+            self.counters.udp_sent += 1
+
+    def next_release(self) -> float | None:
+        up, down = self.uplink.next_release(), self.downlink.next_release()
+        if up is None:
+            return down
+        return up if down is None or up < down else down
+
+    def answer(self, data: bytes, now: float) -> bytes:
+        """The firmware's reply to one datagram (every datagram is answered)."""
+        fw = self.firmware
+        reply = fw.receive_udp(data, now)
+        if reply is not None:
+            return reply
+        try:
+            request = decode_udp_request(data)
+        except UnknownMode as exc:
+            self._malformed("udp_mode", str(exc))
+            message = f"Invalid mode {exc.value} received for joint {exc.joint}"
+            return fw.reject_udp(ErrorState.INVALID_MODE, message)
+        except UnknownUdpCommand as exc:
+            self._malformed("udp_command", str(exc))
+            message = f"Invalid robot command indicator {exc.value} received"
+            return fw.reject_udp(ErrorState.INVALID_ROBOT_COMMAND, message)
+        except ProtocolError as exc:
+            # A truncated or oversized input is not a command at all: answer, change nothing.
+            self._malformed("udp_malformed", str(exc))
+            fw.last_input_s = now
+            return fw.reply()
+        return fw.handle_udp(None if isinstance(request, OutputRequest) else request, now)
+
+    def _malformed(self, event: str, message: str) -> None:
+        self.counters.udp_malformed += 1
+        self.log(logging.WARNING, event, message)
+
+    def _foreign(self, source: Address) -> None:
+        self.counters.udp_foreign += 1
+        self.log(
+            logging.WARNING,
+            "udp_foreign",
+            f"dropped a datagram from {source[0]}:{source[1]} (handshake names {self.endpoint})",
+        )
 
     # --- TCP ------------------------------------------------------------------------------
 
-    def tcp_connect(self, peer: Address, now: float) -> bool:
+    def tcp_connect(self, peer: Address) -> bool:
         """The controller accepts one driver at a time."""
         if self.tcp_peer is not None:
             self.counters.tcp_refused += 1
-            self.log.warning("tcp_refused", "refused a second TCP client %s:%d", *peer)
+            self.log(logging.WARNING, "tcp_refused", f"refused a second TCP client {peer}")
             return False
         self.tcp_peer = peer
         return True
@@ -93,8 +181,13 @@ class Arm:
         if self.tcp_peer != peer:
             return
         self.tcp_peer = None
-        self.endpoint = None
+        self._set_endpoint(None)
         self.firmware.connection_lost(now)
+
+    def _set_endpoint(self, endpoint: Address | None) -> None:
+        if endpoint != self.endpoint:
+            self.endpoint = endpoint
+            self.events.append(EndpointChanged(self.index, endpoint))
 
     def tcp_payload(self, payload: bytes, now: float) -> bytes:
         """One request payload in, one reply payload out (every request is answered)."""
@@ -104,103 +197,26 @@ class Arm:
             request = decode_tcp_request(payload)
         except UnknownConfigurationAddress as exc:
             self.counters.tcp_malformed += 1
-            self.log.warning("tcp_address", "%s", exc)
+            self.log(logging.WARNING, "tcp_address", str(exc))
             return encode_tcp_reply(fw.bad_address(exc.value))
         except ProtocolError as exc:
             self.counters.tcp_malformed += 1
-            self.log.warning("tcp_malformed", "%s", exc)
+            self.log(logging.WARNING, "tcp_malformed", str(exc))
             return encode_tcp_reply(StatusReply(fw.error_state))
         if isinstance(request, HandshakeRequest):
             self.counters.handshakes += 1
-            self.endpoint = (str(request.client_ip), request.udp_port)
+            self._set_endpoint((str(request.client_ip), request.udp_port))
             fw.handshake(now)
-            self.log.info("handshake", "driver real-time endpoint %s:%d", *self.endpoint)
+            self.log(logging.INFO, "handshake", f"driver real-time endpoint {self.endpoint}")
             reply = HandshakeReply(fw.error_state, fw.settings.model, fw.settings.firmware)
             return encode_tcp_reply(reply)
         try:
             return encode_tcp_reply(fw.handle_tcp(request, now))
-        except Exception:  # a bug must not end the driver's session; say what it was
-            self.log.exception("tcp_bug", "request %r failed", request)
+        except Exception as exc:  # a bug must not end the driver's session; say what it was
+            self.log(logging.ERROR, "tcp_bug", f"request {request!r} failed: {exc!r}")
             return encode_tcp_reply(StatusReply(fw.error_state))
 
-    # --- UDP ------------------------------------------------------------------------------
-
-    def udp_datagram(self, data: bytes, source: Address, now: float) -> list[Datagram]:
-        """A datagram arrived at the daemon; it enters the uplink. Returns what is due now."""
-        self.counters.udp_received += 1
-        if source != self.endpoint:
-            # Dropped before the link: a stranger is not on the driver's path, so he neither
-            # queues behind its delay nor draws from its loss and jitter streams.
-            self._foreign(source)
-            return []
-        self.counters.udp_from_endpoint += 1
-        for entry in self.uplink.submit((data, source), now):
-            if self.on_uplink is not None:
-                self.on_uplink(entry)
-        return self.process(now)
-
-    def process(self, now: float) -> list[Datagram]:
-        """Deliver what the uplink releases by `now` and return what the downlink releases."""
-        fw = self.firmware
-        fw.publish(now)
-        for entry in self.uplink.due(now):
-            data, source = entry.packet
-            if source != self.endpoint:  # a new handshake while it was on the link
-                self._foreign(source)
-                continue
-            output = self._answer(data, entry.release_s)
-            self.downlink.submit((self.firmware.encode(output), source), entry.release_s)
-        out = [entry.packet for entry in self.downlink.due(now)]
-        self.counters.udp_sent += len(out)
-        return out
-
-    def _foreign(self, source: Address) -> None:
-        self.counters.udp_foreign += 1
-        self.log.warning(
-            "udp_foreign",
-            "dropped a datagram from %s:%d (handshake names %s)",
-            source[0],
-            source[1],
-            self.endpoint,
-        )
-
-    def _answer(self, data: bytes, now: float):
-        fw = self.firmware
-        try:
-            request = decode_udp_request(data)
-        except UnknownMode as exc:
-            self.counters.udp_malformed += 1
-            self.log.warning("udp_mode", "%s", exc)
-            return fw.reject_udp(
-                ErrorState.INVALID_MODE,
-                f"Invalid mode {exc.value} received for joint {exc.joint}",
-                now,
-            )
-        except UnknownUdpCommand as exc:
-            self.counters.udp_malformed += 1
-            self.log.warning("udp_command", "%s", exc)
-            return fw.reject_udp(
-                ErrorState.INVALID_ROBOT_COMMAND,
-                f"Invalid robot command indicator {exc.value} received",
-                now,
-            )
-        except ProtocolError as exc:
-            # A truncated or oversized input is not a command at all: answer, change nothing.
-            self.counters.udp_malformed += 1
-            self.log.warning("udp_malformed", "%s", exc)
-            return fw.reply(now)
-        return fw.handle_udp(None if isinstance(request, OutputRequest) else request, now)
-
-    # --- loop and lab --------------------------------------------------------------------
-
-    def tick(self, now: float) -> None:
-        self.firmware.tick(now)
-
-    def next_release(self) -> float | None:
-        times = [
-            t for t in (self.uplink.next_release(), self.downlink.next_release()) if t is not None
-        ]
-        return min(times) if times else None
+    # --- lab --------------------------------------------------------------------------------
 
     def set_impairment(self, spec: ImpairmentSpec, direction: str) -> None:
         if direction in ("uplink", "both"):
@@ -226,8 +242,8 @@ class Arm:
         q, qd = fw.measured()
         up, down = self.uplink.counters, self.downlink.counters
         c = self.counters
-        faults = fw.faults
         return {
+            "index": self.index,
             "ip": self.ip,
             "modes": [m.name.lower() for m in fw.config.modes],
             "effective_modes": [Mode(int(m)).name.lower() for m in fw.effective_modes()],
@@ -242,13 +258,7 @@ class Arm:
                 "action": fw.settings.watchdog_action,
                 "timeout_ms": fw.settings.watchdog_timeout_s * 1e3,
             },
-            "faults": {
-                "free_spin": sorted(faults.free_spin),
-                "stuck": sorted(faults.stuck),
-                "encoder_noise_std": [float(x) for x in faults.encoder_noise_std],
-                "encoder_bias": [float(x) for x in faults.encoder_bias],
-                "overheat_rate": [float(x) for x in faults.heat_w],
-            },
+            "faults": fw.faults.summary(),
             "datagrams": {
                 "in": c.udp_received,
                 "out": c.udp_sent,
@@ -280,17 +290,3 @@ class Arm:
             "modes": [int(m) for m in fw.effective_modes()],
             "error_state": int(fw.error_state),
         }
-
-
-def make_links(seed: int, arm_index: int, uplink: ImpairmentSpec, downlink: ImpairmentSpec):
-    """Independent, reproducible random streams per arm and direction."""
-    seq = np.random.SeedSequence([seed, arm_index])
-    up_seed, down_seed = seq.spawn(2)
-    return (
-        ImpairedLink[Datagram](uplink, np.random.default_rng(up_seed)),
-        ImpairedLink[Datagram](downlink, np.random.default_rng(down_seed)),
-    )
-
-
-def is_loopback(ip: str) -> bool:
-    return IPv4Address(ip).is_loopback

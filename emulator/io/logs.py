@@ -73,6 +73,10 @@ class RateLimitedLog:
             suppressed += 1
         self._windows[event] = (start, count, suppressed)
 
+    def emit(self, level: int, event: str, msg: str) -> None:
+        """One line the core queued (already formatted: no arguments)."""
+        self._emit(level, event, "%s", msg)
+
     def info(self, event: str, msg: str, *args: Any) -> None:
         self._emit(logging.INFO, event, msg, *args)
 

@@ -1,0 +1,537 @@
+"""The controller's firmware as a pure state machine: modes, errors, the 500 Hz loop.
+
+Nothing here reads a clock or touches a socket. Its caller (`core.arm`) hands it:
+
+* `receive_udp(data, now)` for each real-time datagram that reached the controller; it
+  returns the robot output datagram that answers it;
+* `handle_tcp(request, now)` for each decoded configuration request;
+* `tick(now)` once per control period: watchdog, limits, the per-mode law (`drives.plan`), the
+  drives' cascade over the period while stepping the plant, then the sample it produces.
+
+The vendor's behaviour it reproduces is in the project's fact sheet (modes, friction model,
+limits, error states); where the vendor is silent the choice is documented at the code.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import deque
+from dataclasses import dataclass, replace
+from operator import itemgetter
+from typing import Any, Protocol
+
+import numpy as np
+
+from protocol.description import ArmDescription
+from protocol.wire import (
+    ERROR_INFORMATION,
+    ConfigurationAddress,
+    ConfigurationReply,
+    ErrorState,
+    GetConfigurationRequest,
+    GetLogRequest,
+    LogReply,
+    Mode,
+    RebootRequest,
+    RobotInput,
+    SetConfigurationRequest,
+    SetHomeRequest,
+    StatusReply,
+    TcpReply,
+    TcpRequest,
+    UpdateDefaultEepromRequest,
+    robot_input_size,
+)
+
+from .configuration import (
+    DESCRIPTION_ADDRESSES,
+    PERSISTENT,
+    Configuration,
+    FirmwareSettings,
+    invalid_value,
+)
+from .drives import Drives, JointTables, ModeMasks, plan
+from .faults import AMBIENT_C, Faults
+from .plants import NUM_JOINTS, Plant
+
+A = ConfigurationAddress
+OVERHEAT_C = 95.0
+LOG_LINES = 64
+_HEADER = struct.Struct("<BI4xQ")  # error state, output id, padding, timestamp µs
+_INPUT = struct.Struct("<x" + "4x3f" * NUM_JOINTS)
+"""A robot input's 21 floats (the mode bytes and padding are read apart)."""
+INPUT_SIZE = robot_input_size(NUM_JOINTS)
+_USED = {Mode.IDLE: 0, Mode.POSITION: 3, Mode.VELOCITY: 2, Mode.EXTERNAL_EFFORT: 1, Mode.EFFORT: 1}
+"""The floats of its union each mode reads; the rest is don't-care (the vendor driver leaves
+them uninitialised, so they may hold anything, NaN included)."""
+
+
+class Dynamics(Protocol):
+    """The firmware's belief about the arm: inverse dynamics at the measured state."""
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray: ...
+
+
+class UnitInertia:
+    """The double integrator's dynamics: τ = q̈ (no gravity, no coupling)."""
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        return np.array(qdd, dtype=float)
+
+
+@dataclass
+class TickStats:
+    ticks: int = 0
+    inputs: int = 0
+    rejected_inputs: int = 0
+    rejected_configurations: int = 0
+    errors: int = 0
+
+
+class Firmware:
+    """One iNerve controller. `plant` is the hardware it drives; `dynamics` its model of it."""
+
+    def __init__(
+        self,
+        boot: ArmDescription,
+        plant: Plant,
+        dynamics_factory: Any,
+        settings: FirmwareSettings | None = None,
+        rng: np.random.Generator | None = None,
+        now: float = 0.0,
+    ) -> None:
+        self.settings = settings or FirmwareSettings()
+        self.boot = boot
+        self.plant = plant
+        self._dynamics_factory = dynamics_factory
+        self.rng = rng or np.random.default_rng(0)
+        self.true_correction = np.array([c.effort_correction for c in boot.joint_characteristics])
+        self.eeprom: dict[ConfigurationAddress, Any] = {}
+        self.faults = Faults()
+        self.stats = TickStats()
+        self.log: deque[str] = deque(maxlen=LOG_LINES)
+        self.drives = Drives()
+        self._tables: JointTables | None = None
+        self._tables_for: ArmDescription | None = None
+        self._mask_cache: dict[bytes, ModeMasks] = {}
+        self._boot(now)
+
+    @property
+    def tables(self) -> JointTables:
+        """The configuration as arrays, rebuilt only when a configuration write replaced it."""
+        desc = self.config.desc
+        if self._tables_for is not desc or self._tables is None:
+            self._tables = JointTables.of(desc)
+            self._tables_for = desc
+            self._mask_cache.clear()
+        return self._tables
+
+    # --- lifecycle ------------------------------------------------------------------------
+
+    def _boot(self, now: float) -> None:
+        """Power-on: the boot configuration (and the EEPROM's), the controller clock at 0."""
+        self.config = Configuration(description=self.boot)
+        for address, value in self.eeprom.items():
+            self.config.set_value(address, value)
+        self.dynamics: Dynamics = self._dynamics_factory(self.config.desc)
+        rebuild = getattr(self.plant, "rebuild", None)
+        if rebuild is not None and getattr(self.plant, "description", None) is not self.boot:
+            rebuild(self.config.desc)  # a reboot restores the boot body too, not only its data
+        self.power_on_s = now
+        self.error_state = ErrorState.NONE
+        self.output_id = 0
+        self.clock_origin_s = now
+        self.last_input_s = now
+        self.temperature = np.full((2, NUM_JOINTS), AMBIENT_C)
+        self.drives.reset()
+        self.applied_effort = np.zeros(NUM_JOINTS)
+        self.compensation = np.zeros(NUM_JOINTS)
+        self._command = np.zeros((NUM_JOINTS, 3))
+        self._pending_values: tuple[float, ...] | None = None
+        self._modes_changed()
+        self._sample(now)
+        self._published = self._pending
+        self._reply_tail: bytes | None = None
+        self._stamp_us = 0
+
+    def power_on(self, now: float) -> None:
+        """The daemon started: the controller's clock (and its log's times) start at `now`."""
+        self.power_on_s = self.clock_origin_s = self.last_input_s = now
+
+    def reset(self, now: float) -> None:
+        """The lab's reset: power-cycle with the arm back at rest (EEPROM kept)."""
+        self.plant.reset()
+        self.faults = Faults()
+        self.log.clear()
+        self._boot(now)
+
+    def handshake(self, now: float) -> None:
+        """A new driver: the output id and the output timestamps start again."""
+        self.output_id = 0
+        self.clock_origin_s = now
+        self.last_input_s = now
+        self._reply_tail = None
+
+    def connection_lost(self, now: float) -> None:
+        """The vendor: the controller returns to idle when the driver's connection is lost."""
+        self._set_modes((Mode.IDLE,) * NUM_JOINTS)
+        self.record(
+            f"driver connection lost at {now - self.power_on_s:.3f} s since power-on; "
+            "all joints idle"
+        )
+
+    # --- errors and log -------------------------------------------------------------------
+
+    def record(self, line: str) -> None:
+        self.log.append(line)
+
+    def raise_error(self, state: ErrorState, message: str) -> None:
+        """Latch the first error only; every joint idles until the driver clears it."""
+        if self.error_state != ErrorState.NONE:
+            return
+        self.error_state = state
+        self.stats.errors += 1
+        self.record(f"{message}. Setting to idle.")
+        self.drives.reset()
+        self._modes_changed()
+
+    def clear_error(self) -> None:
+        if self.error_state != ErrorState.NONE:
+            self.record(f"error {self.error_state.name} cleared by the driver")
+        self.error_state = ErrorState.NONE
+        self.log.clear()
+        self._set_modes((Mode.IDLE,) * NUM_JOINTS)
+        self._modes_changed()
+
+    def log_text(self) -> str:
+        return "\n".join(self.log)
+
+    def error_information(self) -> str:
+        return ERROR_INFORMATION[self.error_state]
+
+    # --- configuration channel ------------------------------------------------------------
+
+    def handle_tcp(self, request: TcpRequest, now: float) -> TcpReply:
+        max_address = self.settings.max_address
+        if isinstance(request, GetConfigurationRequest):
+            if request.address > max_address:
+                return self.bad_address(int(request.address))
+            value = self.config.get(request.address, self.error_state)
+            return ConfigurationReply(self.error_state, request.address, value)
+        if isinstance(request, SetConfigurationRequest):
+            if request.address > max_address:
+                return self.bad_address(int(request.address))
+            self._set_configuration(request.address, request.value)
+            return StatusReply(self.error_state)
+        if isinstance(request, GetLogRequest):
+            return LogReply(self.log_text())
+        if isinstance(request, SetHomeRequest):
+            self._set_home()
+        elif isinstance(request, UpdateDefaultEepromRequest):
+            self.eeprom = {a: self.config.get(a, self.error_state) for a in PERSISTENT}
+            self.record("configuration written to EEPROM")
+        elif isinstance(request, RebootRequest):
+            self._reboot(now)
+        return StatusReply(self.error_state)
+
+    def bad_address(self, address: int) -> StatusReply:
+        """An address this firmware line does not have (or the codec could not even name)."""
+        self.raise_error(
+            ErrorState.INVALID_CONFIGURATION_ADDRESS,
+            f"Invalid configuration address {address} received",
+        )
+        return StatusReply(self.error_state)
+
+    def _set_configuration(self, address: ConfigurationAddress, value: Any) -> None:
+        if address == A.ERROR_STATE:
+            self.clear_error()
+            return
+        if address == A.MODES:
+            self._set_modes(tuple(value))
+            return
+        problem = invalid_value(address, value)
+        if problem:
+            # The vendor driver validates most values itself; a raw client may not. A value
+            # that would poison the loop (a NaN mass, a negative limit) is refused, logged,
+            # and changes nothing.
+            self.stats.rejected_configurations += 1
+            self.record(f"configuration {address.name.lower()} refused: {problem}")
+            return
+        previous = self.config.description
+        self.config.set_value(address, value)
+        if address in DESCRIPTION_ADDRESSES:
+            try:
+                self._description_changed()
+            except Exception as exc:  # MuJoCo refuses the body: keep the arm as it was
+                self.config.description = previous
+                self._description_changed()
+                self.stats.rejected_configurations += 1
+                self.record(f"configuration {address.name.lower()} refused: {exc}")
+
+    def _description_changed(self) -> None:
+        self.dynamics = self._dynamics_factory(self.config.desc)
+        rebuild = getattr(self.plant, "rebuild", None)
+        if rebuild is not None:
+            rebuild(self.config.desc)
+
+    def _set_modes(self, modes: tuple[Mode, ...]) -> None:
+        self._take_pending_input()  # inputs that arrived before the change apply first
+        q, _ = self.measured()
+        old = self.config.modes
+        for j, mode in enumerate(modes):
+            if mode == old[j]:
+                continue  # the same mode again is a no-op (the command is kept)
+            # Position starts from where the joint is; since fw 1.9.4 velocity and both effort
+            # modes start from a zero command; idle holds nothing.
+            self._command[j] = (float(q[j]), 0.0, 0.0) if mode == Mode.POSITION else 0.0
+            self.drives.reset(j)
+        self.config.modes = tuple(modes)
+        self._modes_changed()
+
+    def _modes_changed(self) -> None:
+        """Recompute what the per-datagram check and the loop read of the modes."""
+        modes = self.config.modes
+        self._modes_bytes = bytes(int(m) for m in modes)
+        used = [3 * j + k for j, m in enumerate(modes) for k in range(_USED[m])]
+        self._used: Any = itemgetter(*used) if len(used) > 1 else None
+        self._used_one = used[0] if len(used) == 1 else None
+        effective = self.effective_modes()
+        self._mode_array = np.fromiter(effective, dtype=np.intp, count=NUM_JOINTS)
+
+    def _set_home(self) -> None:
+        """Home calibration: the arm's current pose becomes its zero (via the position offsets)."""
+        d = self.config.desc
+        chars = list(d.joint_characteristics)
+        for j in range(NUM_JOINTS - 1):
+            chars[j] = replace(chars[j], position_offset=float(self.plant.q[j]))
+        self.config.set_value(A.JOINT_CHARACTERISTICS, tuple(chars))
+        self.record("home set at the current pose")
+
+    def _reboot(self, now: float) -> None:
+        if self.config.factory_reset_flag:
+            self.eeprom = {}
+        self.record("reboot")
+        self.plant.reset(self.plant.q.copy())
+        self._boot(now)
+
+    # --- real-time channel ----------------------------------------------------------------
+
+    def clock_us(self, now: float) -> int:
+        return max(0, round((now - self.clock_origin_s) * 1e6))
+
+    def receive_udp(self, data: bytes, now: float) -> bytes | None:
+        """The common datagrams, answered without building an object: a robot input of the
+        configured modes with no error latched, or an output request. None: the caller
+        decodes it (an error to latch, a malformed datagram) and calls `handle_udp`."""
+        if len(data) == INPUT_SIZE and data[0] == 0:
+            if data[1::16] != self._modes_bytes or self.error_state != ErrorState.NONE:
+                return None
+            values = _INPUT.unpack(data)
+            if self._used is not None:
+                if not math.isfinite(sum(self._used(values))):  # NaN or ±inf: one is enough
+                    return None
+            elif self._used_one is not None and not math.isfinite(values[self._used_one]):
+                return None
+            self.stats.inputs += 1
+            self._pending_values = values
+        elif data != b"\x01":
+            return None
+        self.last_input_s = now
+        return self.reply()
+
+    def handle_udp(self, request: RobotInput | None, now: float) -> bytes:
+        """Validate and latch a decoded robot input (None: output only); the answer."""
+        self.last_input_s = now
+        if request is not None:
+            self.stats.inputs += 1
+            self._latch(request)
+        return self.reply()
+
+    def reject_udp(self, state: ErrorState, message: str) -> bytes:
+        """A datagram the codec refused (bad command byte or mode): latch and still answer."""
+        self.stats.rejected_inputs += 1
+        self.raise_error(state, message)
+        return self.reply()
+
+    def reply(self) -> bytes:
+        """The robot output datagram: the published sample, a fresh id, the error state."""
+        self.output_id = (self.output_id + 1) & 0xFFFFFFFF
+        if self._reply_tail is None:
+            self._reply_tail = self._encode_published()
+        return _HEADER.pack(self.error_state, self.output_id, self._stamp_us) + self._reply_tail
+
+    def _encode_published(self) -> bytes:
+        """The 168 bytes of the joints, packed once per sample (not per reply)."""
+        at_s, q, qd, effort, external, temperature = self._published
+        self._stamp_us = self.clock_us(at_s)
+        rows = np.stack((q, qd, effort, external, temperature[0], temperature[1]), axis=1)
+        with np.errstate(over="ignore"):  # a finite double beyond float32 is sent as ±inf
+            return rows.astype("<f4").tobytes()
+
+    def _latch(self, request: RobotInput) -> None:
+        if self.error_state != ErrorState.NONE:
+            return  # every joint is idle until the driver clears the error
+        if len(request.joints) != NUM_JOINTS:
+            self.stats.rejected_inputs += 1
+            return
+        for j, joint in enumerate(request.joints):
+            if joint.mode != self.config.modes[j]:
+                self.stats.rejected_inputs += 1
+                self.raise_error(
+                    ErrorState.ROBOT_INPUT_MODE_MISMATCH,
+                    f"Joint {j} robot input mode {joint.mode.name.lower()} does not match the "
+                    f"configured mode {self.config.modes[j].name.lower()}",
+                )
+                return
+            if not joint.is_finite:
+                self.stats.rejected_inputs += 1
+                self.raise_error(
+                    ErrorState.ROBOT_INPUT_INFINITE,
+                    f"Joint {j} robot input contains NaN or infinite values {joint.used_values}",
+                )
+                return
+        self._pending_values = tuple(x for joint in request.joints for x in joint.values)
+
+    def _take_pending_input(self) -> None:
+        """The newest accepted input becomes the command (zero-order hold until the next)."""
+        if self._pending_values is not None:
+            self._command = np.array(self._pending_values).reshape(NUM_JOINTS, 3)
+            self._pending_values = None
+
+    # --- the loop ------------------------------------------------------------------------
+
+    def measured(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the encoders say, in kinematic coordinates (offset removed, faults applied)."""
+        faults = self.faults
+        q = self.plant.q - self.tables.offset + faults.encoder_bias
+        if faults.encoder_noise_std.any():
+            q = q + self.rng.normal(0.0, 1.0, NUM_JOINTS) * faults.encoder_noise_std
+        return q, self.plant.qd.copy()
+
+    def effective_modes(self) -> tuple[Mode, ...]:
+        """The modes the joints are really in: all idle while an error is latched."""
+        if self.error_state != ErrorState.NONE:
+            return (Mode.IDLE,) * NUM_JOINTS
+        return self.config.modes
+
+    def tick(self, now: float) -> None:
+        """One control period starting at `now`; the sample it produces is due at now + period."""
+        s = self.settings
+        self.stats.ticks += 1
+        self._watchdog(now)
+        self._take_pending_input()
+        t = self.tables
+        q, qd = self.measured()
+        self._check_limits(q, qd, t)
+        modes = self._mode_array
+        p, self.compensation = plan(t, self._masks(modes, t), self._command, q, qd, self.dynamics)
+        substeps = max(1, round(s.drive_rate_hz / s.rate_hz))
+        h = s.period_s / substeps
+        effort_sum = np.zeros(NUM_JOINTS)
+        faults = self.faults
+        stuck = sorted(faults.stuck)
+        plant = self.plant
+        for k in range(substeps):
+            if k:
+                q, qd = self.measured()
+            effort = self.drives.effort(p, t, q, qd, h, self.true_correction)
+            for j in faults.free_spin:
+                effort[j] = 0.0
+            effort_sum += effort
+            held = plant.q[stuck].copy() if stuck else None
+            plant.step(effort, h)
+            if held is not None:  # a seized joint does not move, whatever the torque
+                plant.pin(stuck, held)
+        self.applied_effort = effort_sum / substeps
+        self._heat(s.period_s, t)
+        self._sample(now + s.period_s)
+
+    def publish(self, now: float) -> None:
+        """Make the pending sample the current output once its time has come."""
+        if self._published is not self._pending and self._pending[0] <= now + 1e-9:
+            self._published = self._pending
+            self._reply_tail = None
+
+    def _watchdog(self, now: float) -> None:
+        s = self.settings
+        if s.watchdog_action == "hold" or now - self.last_input_s <= s.watchdog_timeout_s:
+            return
+        if s.watchdog_action == "idle" and any(m != Mode.IDLE for m in self.config.modes):
+            self._set_modes((Mode.IDLE,) * NUM_JOINTS)
+            self.record(f"no robot input for {s.watchdog_timeout_s * 1e3:.0f} ms; all joints idle")
+        elif s.watchdog_action == "error":
+            self.raise_error(
+                ErrorState.JOINT_COMMAND_FAILED,
+                f"No robot input for {s.watchdog_timeout_s * 1e3:.0f} ms (watchdog)",
+            )
+
+    def _check_limits(self, q: np.ndarray, qd: np.ndarray, t: JointTables) -> None:
+        lo, hi = t.p_lo, t.p_hi
+        position = (q <= lo) | (q >= hi)
+        velocity = np.abs(qd) > t.v_limit
+        outside = (position | velocity | (np.abs(self.applied_effort) > t.e_limit)) & (
+            self._mode_array != int(Mode.IDLE)  # fw 1.8.1: limit checks are skipped in idle
+        )
+        if outside.any():
+            j = int(np.flatnonzero(outside)[0])
+            if position[j]:
+                message = (
+                    f"Joint {j} position limit exceeded: expected in range "
+                    f"[{lo[j]:f}, {hi[j]:f}], motor reported {q[j]:f}"
+                )
+            elif velocity[j]:
+                bound = t.vmax[j] + t.vtol[j]
+                message = (
+                    f"Joint {j} velocity limit exceeded: expected in range "
+                    f"[{-bound:f}, {bound:f}], motor reported {qd[j]:f}"
+                )
+            else:
+                message = (
+                    f"Joint {j} effort limit exceeded: motor reported {self.applied_effort[j]:f}"
+                )
+            self.raise_error(ErrorState.JOINT_LIMIT_EXCEEDED, message)
+            return
+        temperature = self.temperature
+        if temperature.max() > OVERHEAT_C:
+            j = int(np.flatnonzero(temperature.max(axis=0) > OVERHEAT_C)[0])
+            self.raise_error(
+                ErrorState.JOINT_OVERHEATED,
+                f"Joint {j} overheated: rotor {temperature[0, j]:.1f} C, "
+                f"driver {temperature[1, j]:.1f} C (limit {OVERHEAT_C:.0f} C)",
+            )
+        if self.faults.free_spin:
+            j = min(self.faults.free_spin)
+            self.raise_error(
+                ErrorState.JOINT_DISABLED_UNEXPECTEDLY, f"Joint {j} disabled unexpectedly"
+            )
+
+    def _masks(self, modes: np.ndarray, t: JointTables) -> ModeMasks:
+        """Per-mode masks and gains; modes change rarely, so they are kept per combination."""
+        key = modes.tobytes()
+        masks = self._mask_cache.get(key)
+        if masks is None:
+            if len(self._mask_cache) > 64:
+                self._mask_cache.clear()
+            masks = ModeMasks.of(modes, t)
+            self._mask_cache[key] = masks
+        return masks
+
+    def _heat(self, dt: float, t: JointTables) -> None:
+        """First-order rotor and driver temperatures, rising with the square of effort."""
+        rise = 60.0 * self.applied_effort**2 * t.inv_emax_sq + 120.0 * self.faults.heat_w
+        temperature = self.temperature  # rotor row 0 (2 min time constant), driver row 1 (5 min)
+        temperature[0] += (AMBIENT_C + rise - temperature[0]) * min(1.0, dt / 120.0)
+        temperature[1] += (AMBIENT_C + 0.5 * rise - temperature[1]) * min(1.0, dt / 300.0)
+
+    def _sample(self, at_s: float) -> None:
+        q, qd = self.measured()
+        reported = self.applied_effort * self.true_correction / self.tables.corr
+        self._pending = (
+            at_s,
+            q,
+            qd,
+            reported,
+            reported - self.compensation,
+            self.temperature.copy(),
+        )

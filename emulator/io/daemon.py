@@ -1,0 +1,205 @@
+"""The asyncio shell around the station: sockets, one timer, and `transmit()`.
+
+Everything that decides anything lives in `emulator.core`; this module reads sockets, tells
+the station what arrived and when, then `transmit()`s what the station wants sent and
+re-arms its one timer from `get_timer()`. A datagram's path: socket → `receive_datagram` →
+`transmit` → socket.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+import logging
+
+from protocol.timerfd import TimerFd, monotonic
+
+from ..config import DaemonConfig
+from ..core import AddressChanged, CloseConnection, EndpointChanged, Log, Station
+from ..core.arm import Address, ArmCore
+from .lab_server import LabServer
+from .logs import RateLimitedLog
+from .tcp import TcpSession
+from .udp import UdpEndpoint
+
+log = logging.getLogger("emulator")
+READER_BATCH = 16
+"""Datagrams one socket wake-up handles before the loop serves its timers again: a driver
+that answers every reply at once keeps the socket non-empty, and reading it to empty would
+starve the tick (the reader is level-triggered, so the rest is read on the next pass)."""
+
+
+class Daemon:
+    def __init__(self, config: DaemonConfig) -> None:
+        self.config = config
+        self.station = Station(config)
+        self.lab_address: tuple[str, int] | None = None
+        self.sessions: dict[int, TcpSession] = {}
+        self.lab = LabServer(self)
+        self._udp: list[UdpEndpoint | None] = [None] * len(self.station.arms)
+        self._servers: list[asyncio.AbstractServer] = []
+        self._timer: TimerFd | None = None
+        self._armed: float | None = None
+        self._logs: dict[str, RateLimitedLog] = {}
+        self._stopped = asyncio.Event()
+
+    @property
+    def arms(self) -> list[ArmCore]:
+        return self.station.arms
+
+    @property
+    def virtual(self) -> bool:
+        return self.station.virtual
+
+    @property
+    def virtual_now(self) -> float:
+        return self.station.now_s
+
+    def now(self) -> float:
+        return self.station.now_s if self.virtual else monotonic()
+
+    # --- lifecycle ---------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        for arm in self.arms:
+            await self._serve_arm(arm, arm.ip)
+        if self.config.lab_enabled:
+            lab = await asyncio.start_server(
+                self.lab.serve, self.config.lab_host, self.config.lab_port
+            )
+            self._servers.append(lab)
+            self.lab_address = lab.sockets[0].getsockname()[:2]
+        if not self.virtual:
+            self._timer = TimerFd()
+            loop.add_reader(self._timer.fd, self._on_timer)
+            self.station.start(monotonic())
+        self.transmit()
+        lab_at = f"on {self.lab_address[0]}:{self.lab_address[1]}" if self.lab_address else "off"
+        log.info(
+            "serving %d arm(s) on %s, lab %s, %s clock at %g Hz, firmware %s",
+            len(self.arms),
+            ", ".join(a.ip for a in self.arms),
+            lab_at,
+            self.config.clock,
+            self.config.rate_hz,
+            self.config.firmware,
+            extra={"event": "start"},
+        )
+
+    async def _serve_arm(self, arm: ArmCore, ip: str) -> None:
+        loop = asyncio.get_running_loop()
+        udp = UdpEndpoint(
+            ip, self.config.udp_port, functools.partial(self._datagram, arm.index), self._batch
+        )
+        udp.start(loop, READER_BATCH)
+        self._udp[arm.index] = udp
+        server = await loop.create_server(
+            lambda: TcpSession(self, arm.index), ip, self.config.tcp_port
+        )
+        self._servers.append(server)
+
+    async def stop(self) -> None:
+        loop = asyncio.get_running_loop()
+        if self._timer is not None:
+            loop.remove_reader(self._timer.fd)
+            self._timer.close()
+            self._timer = None
+        for server in self._servers:
+            server.close()
+        for subscriber in self.lab.subscribers:
+            subscriber.writer.close()
+        for session in list(self.sessions.values()):
+            session.close()
+        for udp in self._udp:
+            if udp is not None:
+                udp.close()
+        self._udp = [None] * len(self.arms)
+        for server in self._servers:
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(server.wait_closed(), 0.5)
+        self._stopped.set()
+
+    async def wait_stopped(self) -> None:
+        await self._stopped.wait()
+
+    # --- what arrives -------------------------------------------------------------------------
+
+    def _datagram(self, arm: int, data: bytes, source: Address) -> None:
+        self.station.receive_datagram(data, source, self.now(), arm)
+
+    def _batch(self) -> None:
+        self.lab.arrivals.set()
+        self.transmit()
+
+    def drain_udp(self, arm: int) -> None:
+        """Read what the arm's real-time socket already holds (before a TCP request)."""
+        udp = self._udp[arm]
+        if udp is not None:
+            udp.drain()
+
+    def _on_timer(self) -> None:
+        assert self._timer is not None
+        if self._timer.expirations():
+            self._armed = None  # it fired: a one-shot timer is disarmed now
+            self.station.handle_timer(monotonic())
+            self.transmit()
+
+    def run_until(self, target: float) -> None:
+        """Virtual clock: run the station to `target` and send what it produced."""
+        self.station.run_until(target)
+        self.transmit()
+
+    # --- what leaves --------------------------------------------------------------------------
+
+    def transmit(self) -> None:
+        """Send what the station wants sent, act on its events, re-arm the timer."""
+        station = self.station
+        udp = self._udp
+        for index, data, address in station.datagrams_to_send():
+            endpoint = udp[index]
+            if endpoint is not None:
+                endpoint.sendto(data, address)
+        for conn, tcp in list(self.sessions.items()):
+            data = station.data_to_send(conn)
+            if data:
+                tcp.write(data)
+        while (event := station.next_event()) is not None:
+            if isinstance(event, Log):
+                self._log(event)
+            elif isinstance(event, EndpointChanged):
+                endpoint = udp[event.arm]
+                if endpoint is not None:
+                    endpoint.follow(event.endpoint)
+            elif isinstance(event, CloseConnection):
+                session = self.sessions.get(event.conn)
+                if session is not None:
+                    session.close()
+            elif isinstance(event, AddressChanged):
+                self._move(event)
+        if self.lab.subscribers:
+            self.lab.flush()
+        if self._timer is not None:
+            deadline = station.get_timer()
+            if deadline != self._armed:  # a timerfd_settime per datagram is measurable
+                self._armed = deadline
+                if deadline is None:
+                    self._timer.disarm()
+                else:
+                    self._timer.arm(deadline)
+
+    def _log(self, event: Log) -> None:
+        limiter = self._logs.get(event.arm)
+        if limiter is None:
+            limiter = self._logs[event.arm] = RateLimitedLog(
+                logging.getLogger("emulator.arm" if event.arm else "emulator"), arm=event.arm
+            )
+        limiter.emit(event.level, event.event, event.message)
+
+    def _move(self, event: AddressChanged) -> None:
+        log.warning("arm %s asked to move to %s: not supported; it stays", event.old, event.new)
+
+    def send_failed(self, arm: int) -> int:
+        udp = self._udp[arm]
+        return udp.send_dropped if udp is not None else 0
