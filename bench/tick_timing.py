@@ -268,7 +268,7 @@ class _Loop:
             nominal = self.t0 + self.index * PERIOD_S
             if self.arm is not None:
                 self.arm.process(nominal)
-                self.arm.tick(nominal)
+                self.arm.firmware.tick(nominal)
             self.index += 1
         self.timing.record(wake - nominal, due - 1)
 
@@ -356,13 +356,13 @@ def tick_cpu(plant: str, ticks: int = CPU_TICKS) -> Row:
     """
     arm = _build_arm(plant)
     for k in range(CPU_WARMUP):
-        arm.tick(k * PERIOD_S)
+        arm.firmware.tick(k * PERIOD_S)
     wall, cpu = np.empty(ticks), np.empty(ticks)
     host = HostLoad()
     for k in range(ticks):
         t = (CPU_WARMUP + k) * PERIOD_S
         c, w = time.thread_time_ns(), time.perf_counter_ns()
-        arm.tick(t)
+        arm.firmware.tick(t)
         wall[k], cpu[k] = time.perf_counter_ns() - w, time.thread_time_ns() - c
     us, cpu_us = wall / 1e3, cpu / 1e3
     return {

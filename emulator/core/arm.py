@@ -15,11 +15,15 @@ from typing import Any
 from protocol.errors import ProtocolError
 from protocol.lab import ImpairmentSpec
 from protocol.wire import (
+    ConfigurationAddress,
     ErrorState,
     HandshakeReply,
     HandshakeRequest,
+    IPMethod,
     Mode,
     OutputRequest,
+    RebootRequest,
+    SetConfigurationRequest,
     StatusReply,
     UnknownConfigurationAddress,
     UnknownMode,
@@ -29,7 +33,7 @@ from protocol.wire import (
     encode_tcp_reply,
 )
 
-from .events import EndpointChanged, Event, Log
+from .events import AddressChanged, EndpointChanged, Event, Log
 from .firmware import Firmware
 from .impairment import ImpairedLink, Scheduled
 
@@ -71,6 +75,8 @@ class ArmCore:
     tcp_peer: Address | None = None
     boot_ip: str = ""
     """The address the arm was started on: what a factory reset returns it to."""
+    taken: set[str] = field(default_factory=set)
+    """Every address the daemon's arms hold (shared): two arms may never share one."""
     uplink_records: list[tuple[int, Scheduled[Datagram]]] | None = None
     """Set while someone subscribed to `datagrams`: (seq, passage) of each uplink datagram."""
 
@@ -208,13 +214,42 @@ class ArmCore:
             self._set_endpoint((str(request.client_ip), request.udp_port))
             fw.handshake(now)
             self.log(logging.INFO, "handshake", f"driver real-time endpoint {self.endpoint}")
-            reply = HandshakeReply(fw.error_state, fw.settings.model, fw.settings.firmware)
-            return encode_tcp_reply(reply)
+            hello = HandshakeReply(fw.error_state, fw.settings.model, fw.settings.firmware)
+            return encode_tcp_reply(hello)
+        if (
+            isinstance(request, SetConfigurationRequest)
+            and request.address == ConfigurationAddress.MANUAL_IP
+            and str(request.value) in self.taken - {self.ip}
+        ):
+            fw.stats.rejected_configurations += 1
+            fw.record(f"configuration manual_ip refused: {request.value} is another arm's")
+            self.log(logging.WARNING, "manual_ip", f"refused {request.value}: another arm's")
+            return encode_tcp_reply(StatusReply(fw.error_state))
         try:
-            return encode_tcp_reply(fw.handle_tcp(request, now))
+            reply = encode_tcp_reply(fw.handle_tcp(request, now))
         except Exception as exc:  # a bug must not end the driver's session; say what it was
             self.log(logging.ERROR, "tcp_bug", f"request {request!r} failed: {exc!r}")
             return encode_tcp_reply(StatusReply(fw.error_state))
+        if isinstance(request, RebootRequest):
+            self._after_reboot()
+        return reply
+
+    def _after_reboot(self) -> None:
+        """The network settings apply at boot: a manual IP other than the current address
+        moves the arm (DHCP keeps the address it has: there is no DHCP server to ask)."""
+        config = self.firmware.config
+        if config.ip_method != IPMethod.MANUAL:
+            return
+        wanted = str(config.manual_ip)
+        if wanted != self.ip and wanted not in self.taken:
+            self.events.append(AddressChanged(self.index, self.ip, wanted))
+
+    def moved(self, ip: str) -> None:
+        """The shell serves the arm at `ip` now."""
+        self.taken.discard(self.ip)
+        self.taken.add(ip)
+        self.log(logging.INFO, "address", f"now at {ip} (was {self.ip})")
+        self.ip = ip
 
     # --- lab --------------------------------------------------------------------------------
 

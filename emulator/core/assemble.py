@@ -82,9 +82,9 @@ def build_arm(
         extras = wxai_extras(boot, cfg.payload_kg, daemon.rate_hz)
         plant = MujocoPlant(boot, extras, coulomb_coef=coulomb)
         factory = ArmDynamics
-    firmware = Firmware(boot, plant, factory, settings, rng, now=now)
+    firmware = Firmware(boot, plant, factory, settings, rng, now=now, factory_ip=cfg.ip)
     uplink, downlink = make_links(daemon.seed, index, cfg.uplink, cfg.downlink)
-    return ArmCore(index, cfg.ip, firmware, uplink, downlink, events or deque())
+    return ArmCore(index, cfg.ip, firmware, uplink, downlink, deque() if events is None else events)
 
 
 def make_links(

@@ -74,7 +74,11 @@ class Configuration:
             setattr(self, address.name.lower(), value)
 
 
-PERSISTENT = (A.JOINT_CHARACTERISTICS, A.IP_METHOD, A.MANUAL_IP, A.DNS, A.GATEWAY, A.SUBNET)
+NETWORK = (A.IP_METHOD, A.MANUAL_IP, A.DNS, A.GATEWAY, A.SUBNET)
+"""Written straight to the EEPROM and applied at the next boot (the vendor's configuration
+table; its `set_manual_ip` demo reboots without `update_default_eeprom` and expects the new
+address)."""
+PERSISTENT = (A.JOINT_CHARACTERISTICS, *NETWORK)
 """What `update_default_eeprom` keeps across a reboot (the vendor's configuration table)."""
 DESCRIPTION_ADDRESSES = (A.LINKS, A.JOINTS, A.END_EFFECTOR)
 

@@ -18,6 +18,7 @@ import math
 import struct
 from collections import deque
 from dataclasses import dataclass, replace
+from ipaddress import IPv4Address
 from operator import itemgetter
 from typing import Any, Protocol
 
@@ -46,6 +47,7 @@ from protocol.wire import (
 
 from .configuration import (
     DESCRIPTION_ADDRESSES,
+    NETWORK,
     PERSISTENT,
     Configuration,
     FirmwareSettings,
@@ -100,8 +102,11 @@ class Firmware:
         settings: FirmwareSettings | None = None,
         rng: np.random.Generator | None = None,
         now: float = 0.0,
+        factory_ip: str = "192.168.1.2",
     ) -> None:
         self.settings = settings or FirmwareSettings()
+        self.factory_ip = IPv4Address(factory_ip)
+        """The manual IP of a factory-fresh controller: the address the emulator started on."""
         self.boot = boot
         self.plant = plant
         self._dynamics_factory = dynamics_factory
@@ -131,7 +136,7 @@ class Firmware:
 
     def _boot(self, now: float) -> None:
         """Power-on: the boot configuration (and the EEPROM's), the controller clock at 0."""
-        self.config = Configuration(description=self.boot)
+        self.config = Configuration(description=self.boot, manual_ip=self.factory_ip)
         for address, value in self.eeprom.items():
             self.config.set_value(address, value)
         self.dynamics: Dynamics = self._dynamics_factory(self.config.desc)
@@ -260,6 +265,8 @@ class Firmware:
             return
         previous = self.config.description
         self.config.set_value(address, value)
+        if address in NETWORK:
+            self.eeprom[address] = value  # applied at the next boot
         if address in DESCRIPTION_ADDRESSES:
             try:
                 self._description_changed()

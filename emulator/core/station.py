@@ -71,6 +71,9 @@ class Station:
         self.period_s = 1.0 / config.rate_hz
         self._events: deque[Event] = deque()
         self.arms = [build_arm(a, config, i, self._events, now) for i, a in enumerate(config.arms)]
+        taken = {arm.ip for arm in self.arms}
+        for arm in self.arms:
+            arm.taken = taken
         self.timing = LoopTiming(period_s=self.period_s)
         self.timing.reset(now)
         self.now_s = now

@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import functools
 import logging
+import socket
 
 from protocol.timerfd import TimerFd, monotonic
 
@@ -39,9 +40,11 @@ class Daemon:
         self.lab = LabServer(self)
         self._udp: list[UdpEndpoint | None] = [None] * len(self.station.arms)
         self._servers: list[asyncio.AbstractServer] = []
+        self._tcp: list[asyncio.AbstractServer | None] = [None] * len(self.station.arms)
         self._timer: TimerFd | None = None
         self._armed: float | None = None
         self._logs: dict[str, RateLimitedLog] = {}
+        self._moving: set[asyncio.Task[None]] = set()
         self._stopped = asyncio.Event()
 
     @property
@@ -89,15 +92,27 @@ class Daemon:
         )
 
     async def _serve_arm(self, arm: ArmCore, ip: str) -> None:
-        loop = asyncio.get_running_loop()
+        udp, sock = self._bind(arm.index, ip)
+        await self._listen(arm.index, udp, sock)
+
+    def _bind(self, index: int, ip: str) -> tuple[UdpEndpoint, socket.socket]:
+        """The arm's two ports on `ip`, bound (OSError if either cannot be)."""
         udp = UdpEndpoint(
-            ip, self.config.udp_port, functools.partial(self._datagram, arm.index), self._batch
+            ip, self.config.udp_port, functools.partial(self._datagram, index), self._batch
         )
+        try:
+            sock = socket.create_server((ip, self.config.tcp_port))
+        except OSError:
+            udp.close()
+            raise
+        return udp, sock
+
+    async def _listen(self, index: int, udp: UdpEndpoint, sock: socket.socket) -> None:
+        loop = asyncio.get_running_loop()
         udp.start(loop, READER_BATCH)
-        self._udp[arm.index] = udp
-        server = await loop.create_server(
-            lambda: TcpSession(self, arm.index), ip, self.config.tcp_port
-        )
+        self._udp[index] = udp
+        server = await loop.create_server(lambda: TcpSession(self, index), sock=sock)
+        self._tcp[index] = server
         self._servers.append(server)
 
     async def stop(self) -> None:
@@ -198,7 +213,31 @@ class Daemon:
         limiter.emit(event.level, event.event, event.message)
 
     def _move(self, event: AddressChanged) -> None:
-        log.warning("arm %s asked to move to %s: not supported; it stays", event.old, event.new)
+        """A reboot brought the arm up on its new manual IP: serve it there, or say why not.
+
+        The ports are bound here, synchronously, so a driver that reconnects at once finds
+        them (the kernel queues its connection until the server accepts it)."""
+        try:
+            udp, sock = self._bind(event.arm, event.new)
+        except OSError as exc:
+            log.warning(
+                "arm %s cannot move to its new manual IP %s: %s; it stays at %s",
+                event.old,
+                event.new,
+                exc.strerror or exc,
+                event.old,
+                extra={"event": "address", "arm": event.old},
+            )
+            return
+        old_udp, old_tcp = self._udp[event.arm], self._tcp[event.arm]
+        if old_udp is not None:
+            old_udp.close()
+        if old_tcp is not None:
+            old_tcp.close()
+        self.arms[event.arm].moved(event.new)
+        task = asyncio.get_running_loop().create_task(self._listen(event.arm, udp, sock))
+        self._moving.add(task)
+        task.add_done_callback(self._moving.discard)
 
     def send_failed(self, arm: int) -> int:
         udp = self._udp[arm]

@@ -108,7 +108,7 @@ def hold_deviation(arm: Arm, seconds: float) -> tuple[list[float], str | None]:
 # --- the configuration battery (also run by the firmware-version tests) ------------------------
 
 
-def check_configuration(driver: Any, desc: ArmDescription, firmware: str) -> None:
+def check_configuration(driver: Any, desc: ArmDescription, firmware: str, ip: str) -> None:
     """Every get_* configuration call returns what the emulator booted with."""
     limits = driver.get_joint_limits()
     assert len(limits) == desc.num_joints
@@ -179,7 +179,9 @@ def check_configuration(driver: Any, desc: ArmDescription, firmware: str) -> Non
 
     assert list(driver.get_modes()) == [ta.Mode.idle] * desc.num_joints
     assert driver.get_ip_method() == ta.IPMethod.manual
-    assert driver.get_manual_ip() == "192.168.1.2"
+    # A factory-fresh controller's manual IP is the address it answers on (the vendor's
+    # 192.168.1.2; the emulator's own address here).
+    assert driver.get_manual_ip() == ip
     assert driver.get_dns() == "8.8.8.8"
     assert driver.get_gateway() == "192.168.1.1"
     assert driver.get_subnet() == "255.255.255.0"
@@ -220,7 +222,7 @@ def test_configure_reads_the_emulator_configuration_and_writes_stick(
     arm = connect(emulator)
     driver = arm.driver
     assert driver.get_is_configured()
-    check_configuration(driver, standard_wxai_v0(), "1.11.1")
+    check_configuration(driver, standard_wxai_v0(), "1.11.1", emulator.ip)
 
     limits = driver.get_joint_limits()
     limits[0].velocity_max = 5.0
