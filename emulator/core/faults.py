@@ -45,6 +45,8 @@ class Faults:
     encoder_bias: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
     heat_w: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
     """Extra heating, in °C per second of rise towards which the rotor climbs."""
+    noisy: bool = False
+    """Some joint has encoder noise (read every tick: cheaper than looking at the array)."""
 
     def summary(self) -> dict[str, list[float] | list[int]]:
         return {
@@ -80,6 +82,7 @@ class Faults:
                     self.encoder_noise_std[j] = params["std"] if inject else 0.0
                 elif kind == "encoder_bias":
                     self.encoder_bias[j] = params["bias"] if inject else 0.0
+        self.noisy = bool(np.count_nonzero(self.encoder_noise_std))
 
 
 def _params(request: FaultRequest, kind: str) -> dict[str, float]:

@@ -60,6 +60,7 @@ from .plants import NUM_JOINTS, Plant
 A = ConfigurationAddress
 OVERHEAT_C = 95.0
 LOG_LINES = 64
+HEAT_TICKS = 10
 _HEADER = struct.Struct("<BI4xQ")  # error state, output id, padding, timestamp µs
 _INPUT = struct.Struct("<x" + "4x3f" * NUM_JOINTS)
 """A robot input's 21 floats (the mode bytes and padding are read apart)."""
@@ -149,6 +150,9 @@ class Firmware:
         self.clock_origin_s = now
         self.last_input_s = now
         self.temperature = np.full((2, NUM_JOINTS), AMBIENT_C)
+        self._effort_sq: Any = 0.0
+        self._heat_ticks = 0
+        self._hot = False
         self.drives.reset()
         self.applied_effort = np.zeros(NUM_JOINTS)
         self.compensation = np.zeros(NUM_JOINTS)
@@ -412,7 +416,7 @@ class Firmware:
         """What the encoders say, in kinematic coordinates (offset removed, faults applied)."""
         faults = self.faults
         q = self.plant.q - self.tables.offset + faults.encoder_bias
-        if faults.encoder_noise_std.any():
+        if faults.noisy:
             q = q + self.rng.normal(0.0, 1.0, NUM_JOINTS) * faults.encoder_noise_std
         return q, self.plant.qd.copy()
 
@@ -431,26 +435,28 @@ class Firmware:
         t = self.tables
         q, qd = self.measured()
         self._check_limits(q, qd, t)
-        modes = self._mode_array
-        p, self.compensation = plan(t, self._masks(modes, t), self._command, q, qd, self.dynamics)
         substeps = max(1, round(s.drive_rate_hz / s.rate_hz))
         h = s.period_s / substeps
-        effort_sum = np.zeros(NUM_JOINTS)
+        masks = self._masks(self._mode_array, t, h * 1e3)
+        p, self.compensation = plan(t, masks, self._command, q, qd, self.dynamics)
+        out_scale = t.scale / self.true_correction
+        effort_sum: np.ndarray | None = None
         faults = self.faults
         stuck = sorted(faults.stuck)
         plant = self.plant
         for k in range(substeps):
             if k:
                 q, qd = self.measured()
-            effort = self.drives.effort(p, t, q, qd, h, self.true_correction)
+            effort = self.drives.effort(p, t, q, qd, out_scale)
             for j in faults.free_spin:
                 effort[j] = 0.0
-            effort_sum += effort
+            effort_sum = effort if effort_sum is None else effort_sum + effort
             held = plant.q[stuck].copy() if stuck else None
             plant.step(effort, h)
             if held is not None:  # a seized joint does not move, whatever the torque
                 plant.pin(stuck, held)
-        self.applied_effort = effort_sum / substeps
+        assert effort_sum is not None
+        self.applied_effort = effort_sum / substeps if substeps > 1 else effort_sum
         self._heat(s.period_s, t)
         self._sample(now + s.period_s)
 
@@ -480,7 +486,7 @@ class Firmware:
         outside = (position | velocity | (np.abs(self.applied_effort) > t.e_limit)) & (
             self._mode_array != int(Mode.IDLE)  # fw 1.8.1: limit checks are skipped in idle
         )
-        if outside.any():
+        if np.count_nonzero(outside):
             j = int(np.flatnonzero(outside)[0])
             if position[j]:
                 message = (
@@ -500,7 +506,7 @@ class Firmware:
             self.raise_error(ErrorState.JOINT_LIMIT_EXCEEDED, message)
             return
         temperature = self.temperature
-        if temperature.max() > OVERHEAT_C:
+        if self._hot:
             j = int(np.flatnonzero(temperature.max(axis=0) > OVERHEAT_C)[0])
             self.raise_error(
                 ErrorState.JOINT_OVERHEATED,
@@ -513,23 +519,38 @@ class Firmware:
                 ErrorState.JOINT_DISABLED_UNEXPECTEDLY, f"Joint {j} disabled unexpectedly"
             )
 
-    def _masks(self, modes: np.ndarray, t: JointTables) -> ModeMasks:
+    def _masks(self, modes: np.ndarray, t: JointTables, per_ms: float) -> ModeMasks:
         """Per-mode masks and gains; modes change rarely, so they are kept per combination."""
         key = modes.tobytes()
         masks = self._mask_cache.get(key)
         if masks is None:
             if len(self._mask_cache) > 64:
                 self._mask_cache.clear()
-            masks = ModeMasks.of(modes, t)
+            masks = ModeMasks.of(modes, t, per_ms)
             self._mask_cache[key] = masks
         return masks
 
     def _heat(self, dt: float, t: JointTables) -> None:
-        """First-order rotor and driver temperatures, rising with the square of effort."""
-        rise = 60.0 * self.applied_effort**2 * t.inv_emax_sq + 120.0 * self.faults.heat_w
+        """First-order rotor and driver temperatures, rising with the square of effort.
+
+        The time constants are minutes, so the filter steps once every HEAT_TICKS ticks on
+        the mean square effort of those ticks (an overheat is noticed within 20 ms)."""
+        self._effort_sq = self._effort_sq + self.applied_effort**2
+        self._heat_ticks += 1
+        if self._heat_ticks < HEAT_TICKS:
+            return
+        dt *= self._heat_ticks
+        mean_sq = self._effort_sq / self._heat_ticks
+        self._effort_sq, self._heat_ticks = 0.0, 0
+        rise = 60.0 * mean_sq * t.inv_emax_sq + 120.0 * self.faults.heat_w
         temperature = self.temperature  # rotor row 0 (2 min time constant), driver row 1 (5 min)
         temperature[0] += (AMBIENT_C + rise - temperature[0]) * min(1.0, dt / 120.0)
         temperature[1] += (AMBIENT_C + 0.5 * rise - temperature[1]) * min(1.0, dt / 300.0)
+        self._hot = bool(np.count_nonzero(temperature > OVERHEAT_C))
+
+    def temperatures_changed(self) -> None:
+        """The lab cooled a joint: the overheat check reads the new temperatures."""
+        self._hot = bool(np.count_nonzero(self.temperature > OVERHEAT_C))
 
     def _sample(self, at_s: float) -> None:
         q, qd = self.measured()

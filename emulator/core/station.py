@@ -308,6 +308,7 @@ class Station:
         if isinstance(request, FaultRequest):
             fw = arm.firmware
             fw.faults.apply(request, fw.temperature)
+            fw.temperatures_changed()
             where = "every joint" if request.joint is None else f"joint {request.joint}"
             arm.log(info, "fault", f"{request.action} {request.kind} on {where} {request.params}")
             return {"faults": fw.faults.summary()}
