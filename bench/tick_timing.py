@@ -267,7 +267,7 @@ class _Loop:
         for _ in range(due):
             nominal = self.t0 + self.index * PERIOD_S
             if self.arm is not None:
-                self.arm.process(nominal)
+                self.arm.firmware.publish(nominal)
                 self.arm.firmware.tick(nominal)
             self.index += 1
         self.timing.record(wake - nominal, due - 1)
