@@ -11,22 +11,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import msgpack
 
 from .errors import InvalidField, ProtocolError
+from .settings import DISTRIBUTIONS as DISTRIBUTIONS  # re-exported: the lab's vocabulary
+from .settings import IMPAIRMENT, PAYLOAD_KG, WATCHDOG_MS, ConfigError, Setting
+from .settings import LOSS_MODELS as LOSS_MODELS
+from .settings import WATCHDOG_ACTIONS as WATCHDOG_ACTIONS
 
 LAB_PORT = 50010
 MAX_LAB_MESSAGE = 1 << 20
 """Bytes a single lab message may take; a larger one is refused and the connection closed."""
 
-DISTRIBUTIONS = ("uniform", "normal", "pareto", "paretonormal")
-LOSS_MODELS = ("random", "gilbert_elliott")
 DIRECTIONS = ("uplink", "downlink", "both")
 FAULT_KINDS = ("free_spin", "overheat", "encoder_noise", "encoder_bias", "stuck")
-WATCHDOG_ACTIONS = ("hold", "idle", "error")
 TOPICS = ("joints", "datagrams", "ticks")
 """Subscription topics: `joints` (ground truth per arm: true state before encoder faults and
 impairment, applied efforts, tick lateness), `datagrams` (one record per uplink datagram: its
@@ -38,13 +39,19 @@ class LabError(ProtocolError):
     """A lab request that cannot be carried out as written."""
 
 
-def _number(obj: dict[str, Any], key: str, default: float, lo: float, hi: float) -> float:
-    value = obj.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise InvalidField(f"{key}: expected a number, got {type(value).__name__} {value!r}")
-    if not math.isfinite(value) or not lo <= value <= hi:
-        raise InvalidField(f"{key}: {value!r} is outside [{lo}, {hi}]")
-    return float(value)
+def _setting(obj: dict[str, Any], setting: Setting, key: str | None = None) -> Any:
+    """`obj[key]` (by default the setting's name, or an older alias of it) checked by the
+    setting's declaration, as the emulator's command line and TOML check it; absent: its
+    default."""
+    present = [key] if key else [k for k in setting.names if k in obj]
+    if any(obj[k] != obj[present[0]] for k in present[1:]):
+        raise InvalidField(f"{' and '.join(present)} name one setting: give it once")
+    if not present or present[0] not in obj:
+        return setting.default
+    try:
+        return setting.check(obj[present[0]], present[0])
+    except ConfigError as exc:
+        raise InvalidField(str(exc)) from None
 
 
 def _choice(obj: dict[str, Any], key: str, default: str, allowed: tuple[str, ...]) -> str:
@@ -92,27 +99,11 @@ class ImpairmentSpec:
     def from_dict(cls, obj: Any) -> ImpairmentSpec:
         if not isinstance(obj, dict):
             raise InvalidField(f"impairment: expected a map, got {type(obj).__name__}")
-        unknown = set(obj) - {f.name for f in fields(cls)}
+        known = {name for setting in IMPAIRMENT.values() for name in setting.names}
+        unknown = set(obj) - known
         if unknown:
             raise InvalidField(f"impairment: unknown keys {sorted(map(str, unknown))}")
-        reorder = obj.get("reorder", False)
-        if not isinstance(reorder, bool):
-            raise InvalidField(f"reorder: expected true or false, got {reorder!r}")
-        pct = (0.0, 100.0)
-        return cls(
-            delay_ms=_number(obj, "delay_ms", 0.0, 0.0, 60_000.0),
-            jitter_ms=_number(obj, "jitter_ms", 0.0, 0.0, 60_000.0),
-            distribution=_choice(obj, "distribution", "uniform", DISTRIBUTIONS),
-            correlation_pct=_number(obj, "correlation_pct", 0.0, *pct),
-            loss_pct=_number(obj, "loss_pct", 0.0, *pct),
-            loss_model=_choice(obj, "loss_model", "random", LOSS_MODELS),
-            ge_p_pct=_number(obj, "ge_p_pct", 0.0, *pct),
-            ge_r_pct=_number(obj, "ge_r_pct", 100.0, *pct),
-            ge_loss_bad_pct=_number(obj, "ge_loss_bad_pct", 100.0, *pct),
-            ge_loss_good_pct=_number(obj, "ge_loss_good_pct", 0.0, *pct),
-            duplicate_pct=_number(obj, "duplicate_pct", 0.0, *pct),
-            reorder=reorder,
-        )
+        return cls(**{field: _setting(obj, setting) for field, setting in IMPAIRMENT.items()})
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -236,6 +227,17 @@ OPS = (
 
 
 MAX_DISTURBANCE = 100.0
+DISTURBANCE_EFFORT = Setting(
+    "effort",
+    float,
+    0.0,
+    "external effort on a joint",
+    "N·m (N for the gripper)",
+    -MAX_DISTURBANCE,
+    MAX_DISTURBANCE,
+)
+ADVANCE_DT_S = Setting("dt_s", float, 0.0, "virtual time to run", "s", 0.0, 3600.0)
+SUBSCRIBE_RATE_HZ = Setting("rate_hz", float, 50.0, "subscription samples", "Hz", 0.1, 1000.0)
 
 
 def _disturbance(obj: dict[str, Any]) -> tuple[float, ...]:
@@ -245,12 +247,12 @@ def _disturbance(obj: dict[str, Any]) -> tuple[float, ...]:
         if not isinstance(efforts, list | tuple) or len(efforts) != 7:
             raise InvalidField(f"efforts: expected 7 numbers, got {efforts!r}")
         values = {f"efforts[{j}]": v for j, v in enumerate(efforts)}
-        return tuple(_number(values, k, 0.0, -MAX_DISTURBANCE, MAX_DISTURBANCE) for k in values)
+        return tuple(_setting(values, DISTURBANCE_EFFORT, k) for k in values)
     joint = _integer(obj, "joint", None, 0, 6)
     if joint is None:
         raise InvalidField("disturbance: give efforts (7 numbers) or joint and effort")
     out = [0.0] * 7
-    out[joint] = _number(obj, "effort", 0.0, -MAX_DISTURBANCE, MAX_DISTURBANCE)
+    out[joint] = _setting(obj, DISTURBANCE_EFFORT)
     return tuple(out)
 
 
@@ -307,25 +309,25 @@ def parse_request(obj: Any) -> LabRequest:
         if op == "watchdog":
             return WatchdogRequest(
                 _choice(obj, "action", "idle", WATCHDOG_ACTIONS),
-                _number(obj, "timeout_ms", 100.0, 1.0, 3_600_000.0),
+                _setting(obj, WATCHDOG_MS, "timeout_ms"),
                 arm,
             )
         if op == "payload":
-            return PayloadRequest(_number(obj, "kg", 0.0, 0.0, 10.0), arm)
+            return PayloadRequest(_setting(obj, PAYLOAD_KG, "kg"), arm)
         if op == "disturbance":
             return DisturbanceRequest(_disturbance(obj), arm)
         if op == "reset":
             return ResetRequest(arm)
         if op == "advance":
             return AdvanceRequest(
-                _number(obj, "dt_s", 0.0, 0.0, 3600.0),
+                _setting(obj, ADVANCE_DT_S),
                 _integer(obj, "expect_inputs", None, 0, 2**62),
                 arm,
             )
         topics = obj.get("topics", list(TOPICS))
         if not isinstance(topics, list | tuple) or not all(t in TOPICS for t in topics):
             raise InvalidField(f"topics: expected a list drawn from {', '.join(TOPICS)}")
-        return SubscribeRequest(_number(obj, "rate_hz", 50.0, 0.1, 1000.0), tuple(topics), arm)
+        return SubscribeRequest(_setting(obj, SUBSCRIBE_RATE_HZ), tuple(topics), arm)
     except InvalidField as exc:
         raise LabError(f"{op}: {exc}") from None
 

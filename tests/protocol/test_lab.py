@@ -13,6 +13,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from protocol.errors import ProtocolError
+from protocol.settings import JITTER_MS, LATENCY_MS, PAYLOAD_KG, WATCHDOG_MS
 from protocol.lab import (
     DIRECTIONS,
     DISTRIBUTIONS,
@@ -137,7 +138,7 @@ WELL_FORMED: list[tuple[dict[str, Any], LabRequest]] = [
         WatchdogRequest("error", 1.0, 2),
     ),
     ({"op": "payload", "kg": 0.5}, PayloadRequest(0.5)),
-    ({"op": "payload", "kg": 10}, PayloadRequest(10.0)),
+    ({"op": "payload", "kg": 1.5}, PayloadRequest(1.5)),  # the arm's rated payload
     ({"op": "payload"}, PayloadRequest(0.0)),
     ({"op": "disturbance", "joint": 1, "effort": 1.0}, DisturbanceRequest((0.0, 1.0) + (0.0,) * 5)),
     (
@@ -181,15 +182,15 @@ def test_request_to_dict_parses_back(expected: LabRequest) -> None:
 arms = st.one_of(st.none(), st.integers(0, 2**32), st.ip_addresses(v=4).map(str))
 
 
-def _num(lo: float, hi: float) -> st.SearchStrategy[float]:
+def _num(lo: float | None, hi: float | None) -> st.SearchStrategy[float]:
     return st.floats(lo, hi, allow_nan=False)
 
 
 pct = _num(0.0, 100.0)
 specs = st.builds(
     ImpairmentSpec,
-    delay_ms=_num(0.0, 60_000.0),
-    jitter_ms=_num(0.0, 60_000.0),
+    delay_ms=_num(LATENCY_MS.lo, LATENCY_MS.hi),
+    jitter_ms=_num(JITTER_MS.lo, JITTER_MS.hi),
     distribution=st.sampled_from(DISTRIBUTIONS),
     correlation_pct=pct,
     loss_pct=pct,
@@ -227,8 +228,10 @@ typed_requests: st.SearchStrategy[LabRequest] = st.one_of(
     st.builds(GetImpairmentRequest, arms),
     st.builds(SetImpairmentRequest, specs, st.sampled_from(DIRECTIONS), arms),
     faults,
-    st.builds(WatchdogRequest, st.sampled_from(WATCHDOG_ACTIONS), _num(1.0, 3_600_000.0), arms),
-    st.builds(PayloadRequest, _num(0.0, 10.0), arms),
+    st.builds(
+        WatchdogRequest, st.sampled_from(WATCHDOG_ACTIONS), _num(WATCHDOG_MS.lo, WATCHDOG_MS.hi), arms
+    ),
+    st.builds(PayloadRequest, _num(PAYLOAD_KG.lo, PAYLOAD_KG.hi), arms),
     st.builds(ResetRequest, arms),
     st.builds(AdvanceRequest, _num(0.0, 3600.0), st.none() | st.integers(0, 2**62), arms),
     st.builds(
@@ -269,7 +272,8 @@ MALFORMED: list[tuple[Any, str]] = [
     ({"op": "payload", "kg": True}, "kg"),
     ({"op": "payload", "kg": None}, "kg"),
     ({"op": "payload", "kg": -0.1}, "kg"),
-    ({"op": "payload", "kg": 10.5}, "kg"),
+    ({"op": "payload", "kg": 1.51}, "kg"),
+    ({"op": "payload", "kg": 10}, "kg"),
     ({"op": "payload", "kg": NAN}, "kg"),
     ({"op": "payload", "kg": INF}, "kg"),
     ({"op": "payload", "kg": -INF}, "kg"),
