@@ -13,6 +13,8 @@ import logging
 import signal
 import sys
 
+from protocol.settings import EXIT_USAGE, ConfigError
+
 from .config import DaemonConfig, load
 from .logs import configure_logging
 from .server import Daemon
@@ -31,7 +33,11 @@ async def serve(config: DaemonConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    config = load(argv)
+    try:
+        config = load(argv)
+    except ConfigError as exc:  # before anything starts: one line, the usage status
+        print(f"inerve-emulator: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     configure_logging(config.log_level)
     try:
         asyncio.run(serve(config))

@@ -2,7 +2,9 @@
 
 Precedence, lowest first: the built-in defaults, the TOML file's top level, its
 `[impairment.both|uplink|downlink]` tables, an `[[arm]]` table's own keys and impairment, then
-the command-line flags (a flag always wins, and applies to every arm).
+the command-line flags (a flag always wins, and applies to every arm). Every value is checked
+by its declaration in `emulator.settings`; a refusal raises `ConfigError` (only `__main__`
+turns it into a message and an exit status).
 """
 
 from __future__ import annotations
@@ -10,14 +12,39 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import os
-import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from protocol.errors import ProtocolError
-from protocol.lab import DISTRIBUTIONS, LAB_PORT, ImpairmentSpec
+from protocol.lab import ImpairmentSpec
+from protocol.settings import IMPAIRMENT, PAYLOAD_KG, WATCHDOG_MS, ConfigError, Parser
 from protocol.wire import FirmwareVersion
+
+from .settings import (
+    ARM,
+    ARM_IP,
+    CLOCK,
+    DAEMON,
+    END_EFFECTOR,
+    FIRMWARE_VERSION,
+    IMPAIRMENT_KEYS,
+    IMPAIRMENT_TABLES,
+    LAB_HOST,
+    LAB_PORT,
+    LAB_TOKEN,
+    LOG_LEVEL,
+    PLANT,
+    PLANTS,
+    RATE_HZ,
+    SEED,
+    TOP_KEYS,
+    WATCHDOG,
+    TomlFile,
+    dotted,
+    firmware_for,
+    ipv4,
+)
 
 TOKEN_ENV = "INERVE_LAB_TOKEN"
 """Environment variable read when `--lab-token` is not given (keeps the token out of `ps`)."""
@@ -25,11 +52,11 @@ TOKEN_ENV = "INERVE_LAB_TOKEN"
 
 @dataclass(frozen=True)
 class ArmConfig:
-    ip: str = "127.0.0.1"
-    plant: str = "wxai"
-    payload_kg: float = 0.0
-    """None by default, as the vendor ships the arm: an experiment that needs a payload sets it."""
-    end_effector: str = "wxai_v0_follower"
+    ip: str = ARM_IP.default
+    plant: str = PLANT.default
+    payload_kg: float = PAYLOAD_KG.default
+    """0 by default, as the vendor ships the arm: an experiment that needs a payload sets it."""
+    end_effector: str = END_EFFECTOR.default
     uplink: ImpairmentSpec = ImpairmentSpec()
     downlink: ImpairmentSpec = ImpairmentSpec()
 
@@ -37,41 +64,26 @@ class ArmConfig:
 @dataclass(frozen=True)
 class DaemonConfig:
     arms: tuple[ArmConfig, ...] = (ArmConfig(),)
-    clock: str = "realtime"
-    rate_hz: float = 500.0
+    clock: str = CLOCK.default
+    rate_hz: float = RATE_HZ.default
     firmware: FirmwareVersion = FirmwareVersion(1, 11, 1)
-    lab_host: str = "127.0.0.1"
-    lab_port: int = LAB_PORT
+    lab_host: str = LAB_HOST.default
+    lab_port: int = LAB_PORT.default
     lab_token: str | None = None
     lab_enabled: bool = True
     """False: only the controller's own ports, as on hardware (`--no-lab`)."""
-    seed: int = 0
-    watchdog: str = "hold"
-    watchdog_ms: float = 100.0
-    log_level: str = "info"
+    seed: int = SEED.default
+    watchdog: str = WATCHDOG.default
+    watchdog_ms: float = WATCHDOG_MS.default
+    log_level: str = LOG_LEVEL.default
     tcp_port: int = 50001
     udp_port: int = 50000
 
 
-PLANTS = ("wxai", "double-integrator")
+__all__ = ["PLANTS", "ArmConfig", "ConfigError", "DaemonConfig", "firmware_for", "load"]
+
 DIRECTION_PREFIXES = {"": "both directions", "uplink-": "uplink", "downlink-": "downlink"}
 """Flag prefixes: none means both directions; a named direction wins over the unprefixed flag."""
-
-_SIMPLE = (
-    "clock",
-    "rate_hz",
-    "lab_host",
-    "lab_port",
-    "lab_token",
-    "lab_enabled",
-    "seed",
-    "watchdog",
-    "watchdog_ms",
-    "log_level",
-)
-_TOP_KEYS = {*_SIMPLE, "firmware_version", "plant", "payload_kg", "end_effector", "arm_ip"}
-_ARM_KEYS = {"ip", "plant", "payload_kg", "end_effector", "impairment"}
-_IMPAIRMENT_TABLES = {"both", "uplink", "downlink"}
 
 EPILOG = """\
 impairment (tc-netem's vocabulary, applied in user space to the daemon's own datagrams;
@@ -91,18 +103,21 @@ uplink = host -> controller, downlink = controller -> host): each flag exists un
 Draws are seeded by --seed (one independent stream per arm and direction). In the virtual
 clock delays are exact; in realtime a timerfd releases each delayed datagram when due.
 
+Every value is checked before anything starts: a bad one ends the program with one line
+naming the setting (in TOML: file, line and key), the value and what is allowed, exit 2.
+
 TOML (--config): top-level keys are the long flags with underscores (clock, rate_hz, seed,
 plant, payload_kg, watchdog, watchdog_ms, lab_host, lab_port, lab_token, firmware_version,
 arm_ip, ...); impairments in [impairment.both], [impairment.uplink], [impairment.downlink]
-with the lab's keys (delay_ms, jitter_ms, distribution, correlation_pct, loss_pct,
-loss_model = "random"|"gilbert_elliott", ge_p_pct, ge_r_pct, ge_loss_bad_pct,
+with the lab's keys (latency_ms, older name delay_ms; jitter_ms, distribution, correlation_pct,
+loss_pct, loss_model = "random"|"gilbert_elliott", ge_p_pct, ge_r_pct, ge_loss_bad_pct,
 ge_loss_good_pct, duplicate_pct, reorder); one [[arm]] table per arm (ip, plant, payload_kg,
 end_effector, and [arm.impairment.uplink] ...). Example:
 
   clock = "virtual"
   seed = 7
   [impairment.uplink]
-  delay_ms = 40
+  latency_ms = 40
   jitter_ms = 5
   [[arm]]
   ip = "127.0.0.2"
@@ -114,93 +129,33 @@ end_effector, and [arm.impairment.uplink] ...). Example:
 """
 
 
-def firmware_for(text: str) -> FirmwareVersion:
-    """'1.10' means the newest firmware of that line the emulator knows (x.y.1 for 1.11)."""
-    version = FirmwareVersion.parse(text)
-    if version.major != 1 or version.minor not in (9, 10, 11):
-        raise argparse.ArgumentTypeError(f"firmware {text}: only 1.9, 1.10 and 1.11 are spoken")
-    if text.count(".") == 1:
-        version = FirmwareVersion(1, version.minor, {9: 4, 10: 0, 11: 1}[version.minor])
-    return version
-
-
-def _percent(text: str) -> float:
-    try:
-        value = float(text.rstrip("%"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a percentage") from None
-    if not 0.0 <= value <= 100.0:
-        raise argparse.ArgumentTypeError(f"{text}: a percentage is within [0, 100]")
-    return value
-
-
-def _milliseconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of milliseconds") from None
-    if not 0.0 <= value <= 60_000.0:
-        raise argparse.ArgumentTypeError(f"{text}: milliseconds within [0, 60000]")
-    return value
-
-
 def add_impairment_flags(
     p: argparse.ArgumentParser | argparse._ArgumentGroup, prefix: str = "", what: str = ""
 ) -> None:
     """The netem-vocabulary flags of one direction (`prefix` "uplink-"…), shared with the lab
-    CLI's `set-impairment`. Every flag defaults to None so only what was given is applied."""
+    CLI's `set-impairment`. Every flag defaults to None so only what was given is applied; the
+    destinations are `ImpairmentSpec`'s fields (`delay_ms` for `--latency-ms`)."""
     d = prefix.replace("-", "_")
     suffix = f", {what}" if what else ""
-    p.add_argument(
-        f"--{prefix}latency-ms",
-        f"--{prefix}delay-ms",
-        dest=f"{d}delay_ms",
-        type=_milliseconds,
-        metavar="MS",
-        help=f"one-way delay (netem delay){suffix}",
-    )
-    p.add_argument(
-        f"--{prefix}jitter-ms",
-        dest=f"{d}jitter_ms",
-        type=_milliseconds,
-        metavar="MS",
-        help=f"jitter around the delay{suffix}",
-    )
+    for field in ("delay_ms", "jitter_ms", "correlation_pct", "loss_pct", "duplicate_pct"):
+        s = IMPAIRMENT[field]
+        flags = [f"--{prefix}{name.replace('_', '-')}" for name in s.names]
+        metavar = "MS" if s.unit == "ms" else "PCT"
+        s.add_to(p, *flags, dest=f"{d}{field}", metavar=metavar, help=f"{s.help}{suffix}")
     p.add_argument(
         f"--{prefix}jitter-distribution",
         f"--{prefix}distribution",
         dest=f"{d}distribution",
-        choices=DISTRIBUTIONS,
+        choices=IMPAIRMENT["distribution"].choices,
         help=f"jitter distribution (default uniform){suffix}",
-    )
-    p.add_argument(
-        f"--{prefix}correlation-pct",
-        dest=f"{d}correlation_pct",
-        type=_percent,
-        metavar="PCT",
-        help=f"jitter correlation with the previous draw{suffix}",
-    )
-    p.add_argument(
-        f"--{prefix}loss-pct",
-        dest=f"{d}loss_pct",
-        type=_percent,
-        metavar="PCT",
-        help=f"random (Bernoulli) loss{suffix}",
     )
     p.add_argument(
         f"--{prefix}loss-gemodel",
         dest=f"{d}loss_gemodel",
-        type=_percent,
+        type=IMPAIRMENT["ge_p_pct"].argtype(),
         nargs="+",
         metavar="PCT",
         help=f"Gilbert-Elliott burst loss: P [R [1-H [1-K]]]{suffix}",
-    )
-    p.add_argument(
-        f"--{prefix}duplicate-pct",
-        dest=f"{d}duplicate_pct",
-        type=_percent,
-        metavar="PCT",
-        help=f"duplication{suffix}",
     )
     p.add_argument(
         f"--{prefix}reorder",
@@ -219,7 +174,7 @@ def add_impairment_flags(
 
 
 def impairment_updates(args: argparse.Namespace, prefix: str = "") -> dict[str, Any]:
-    """The `ImpairmentSpec` keys the flags of `prefix` set (nothing for flags not given)."""
+    """The `ImpairmentSpec` fields the flags of `prefix` set (nothing for flags not given)."""
     d = prefix.replace("-", "_")
     out: dict[str, Any] = {}
     for key in ("delay_ms", "jitter_ms", "distribution", "correlation_pct", "duplicate_pct"):
@@ -231,12 +186,17 @@ def impairment_updates(args: argparse.Namespace, prefix: str = "") -> dict[str, 
     loss = getattr(args, f"{d}loss_pct", None)
     gemodel = getattr(args, f"{d}loss_gemodel", None)
     if loss is not None and gemodel is not None:
-        raise SystemExit(f"--{prefix}loss-pct and --{prefix}loss-gemodel: choose one loss model")
+        raise ConfigError(f"--{prefix}loss-pct and --{prefix}loss-gemodel: choose one loss model")
     if loss is not None:
         out.update(loss_model="random", loss_pct=loss)
     if gemodel is not None:
         if not 1 <= len(gemodel) <= 4:
-            raise SystemExit(f"--{prefix}loss-gemodel: P [R [1-H [1-K]]], got {len(gemodel)}")
+            raise ConfigError(
+                f"--{prefix}loss-gemodel: P [R [1-H [1-K]]], got {len(gemodel)} values",
+                setting=f"{d}loss_gemodel",
+                value=gemodel,
+                allowed="1 to 4 percentages",
+            )
         given: list[float] = [float(x) for x in gemodel]
         p, r, bad, good = [*given, *(100.0, 100.0, 0.0)[len(given) - 1 :]]
         out.update(
@@ -250,7 +210,7 @@ def impairment_updates(args: argparse.Namespace, prefix: str = "") -> dict[str, 
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="inerve-emulator",
         description="Emulate WidowX AI iNerve arm controllers (TCP 50001, UDP 50000).",
         epilog=EPILOG,
@@ -260,30 +220,21 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--arm-ip",
         action="append",
-        help="serve an arm on this address (repeatable: one plant, firmware, impairment and "
-        "counters per address; the driver's ports are fixed, so each arm needs its own)",
+        type=_argtype(ipv4),
+        help="serve an arm on this IPv4 address (repeatable: one plant, firmware, impairment "
+        "and counters per address; the driver's ports are fixed, so each arm needs its own)",
     )
-    p.add_argument("--plant", choices=PLANTS, help="physics behind the controller (default wxai)")
-    p.add_argument(
-        "--payload-kg",
-        type=float,
-        help="mass at the tool that the controller is not told of (default 0, as shipped)",
+    PLANT.add_to(p, help="physics behind the controller (default wxai)")
+    PAYLOAD_KG.add_to(p)
+    END_EFFECTOR.add_to(p, help="boot end effector (default wxai_v0_follower)")
+    CLOCK.add_to(
+        p, help="realtime (timerfd, default) or virtual (time moves only on the lab's advance)"
     )
-    p.add_argument("--end-effector", help="boot end effector (default wxai_v0_follower)")
-    p.add_argument(
-        "--clock",
-        choices=("realtime", "virtual"),
-        help="realtime (timerfd, default) or virtual (time moves only on the lab's advance)",
+    RATE_HZ.add_to(p)
+    FIRMWARE_VERSION.add_to(
+        p, type=_argtype(firmware_for), help="1.9, 1.10 or 1.11 (default 1.11.1)"
     )
-    p.add_argument("--rate-hz", type=float, help="firmware loop rate (default 500)")
-    p.add_argument(
-        "--firmware-version", type=firmware_for, help="1.9, 1.10 or 1.11 (default 1.11.1)"
-    )
-    p.add_argument(
-        "--lab-host",
-        help="lab control plane address (default 127.0.0.1; any non-loopback address needs "
-        "--lab-token)",
-    )
+    LAB_HOST.add_to(p)
     p.add_argument(
         "--no-lab",
         dest="lab_enabled",
@@ -291,59 +242,41 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="serve only the controller's ports (TCP 50001, UDP 50000), as a real arm does",
     )
-    p.add_argument("--lab-port", type=int, help=f"lab control plane port (default {LAB_PORT})")
-    p.add_argument(
-        "--lab-token", help=f"token every lab request must carry (default: ${TOKEN_ENV})"
-    )
-    p.add_argument("--seed", type=int, help="seed of every random stream (default 0)")
-    p.add_argument(
-        "--watchdog",
-        choices=("hold", "idle", "error"),
+    LAB_PORT.add_to(p)
+    LAB_TOKEN.add_to(p, help=f"token every lab request must carry (default: ${TOKEN_ENV})")
+    SEED.add_to(p)
+    WATCHDOG.add_to(
+        p,
         help="what the firmware does after --watchdog-ms without real-time inputs. Default "
         "hold, like the vendor's firmware 1.11: it watches only the TCP connection and keeps "
         "applying the last input while TCP is up (losing TCP always idles the joints). idle: "
         "every joint idles; error: latch an error state (the joints idle until cleared)",
     )
-    p.add_argument(
-        "--watchdog-ms", type=float, help="silence before the watchdog acts (default 100)"
-    )
-    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
+    WATCHDOG_MS.add_to(p)
+    LOG_LEVEL.add_to(p)
     impairment = p.add_argument_group("impairment (see below)")
     for prefix, what in DIRECTION_PREFIXES.items():
         add_impairment_flags(impairment, prefix, what)
     return p
 
 
-def load(argv: list[str] | None = None) -> DaemonConfig:
-    args = parser().parse_args(argv)
-    table: dict[str, Any] = {}
-    if args.config is not None:
+def _argtype(convert: Any) -> Any:
+    """An argparse `type=` of a converter that raises `ConfigError`."""
+
+    def argtype(text: str) -> Any:
         try:
-            table = tomllib.loads(args.config.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise SystemExit(f"--config {args.config}: {exc}") from None
-    return merge(table, args)
+            return convert(text)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {exc.allowed}") from None
+
+    return argtype
 
 
-def _spec(base: ImpairmentSpec, *layers: dict[str, Any], what: str) -> ImpairmentSpec:
-    merged = base.to_dict()
-    for layer in layers:
-        merged.update(layer)
-    try:
-        return ImpairmentSpec.from_dict(merged)
-    except ProtocolError as exc:
-        raise SystemExit(f"{what}: {exc}") from None
-
-
-def _impairment_tables(table: Any, where: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The (uplink, downlink) layers of one `impairment` TOML table."""
-    if not isinstance(table, dict) or set(table) - _IMPAIRMENT_TABLES:
-        raise SystemExit(f"{where}: expected tables named {', '.join(sorted(_IMPAIRMENT_TABLES))}")
-    for name, sub in table.items():
-        if not isinstance(sub, dict):
-            raise SystemExit(f"{where}.{name}: expected a table")
-    both = table.get("both", {})
-    return {**both, **table.get("uplink", {})}, {**both, **table.get("downlink", {})}
+def load(argv: list[str] | None = None) -> DaemonConfig:
+    """The configuration of `argv` (and its `--config` file), or `ConfigError`."""
+    args = parser().parse_args(argv)
+    toml = TomlFile(args.config) if args.config is not None else None
+    return merge(args, toml)
 
 
 def is_loopback_host(host: str) -> bool:
@@ -355,80 +288,141 @@ def is_loopback_host(host: str) -> bool:
         return False  # a name that might resolve anywhere
 
 
-def merge(table: dict[str, Any], args: argparse.Namespace) -> DaemonConfig:
+def _unknown(known: Any) -> str:
+    return f"unknown key; known: {', '.join(sorted(known))}"
+
+
+def _impairment_layers(toml: TomlFile, *path: str | int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The (uplink, downlink) `ImpairmentSpec` fields of the `impairment` table at `path`."""
+    table: Any = toml.table
+    for part in path:
+        table = table[part]
+    if not isinstance(table, dict) or set(table) - set(IMPAIRMENT_TABLES):
+        raise toml.refuse(f"expected tables named {', '.join(IMPAIRMENT_TABLES)}", *path)
+    layers: dict[str, dict[str, Any]] = {}
+    for name, sub in table.items():
+        if not isinstance(sub, dict):
+            raise toml.refuse("expected a table", *path, name)
+        if unknown := sorted(set(sub) - set(IMPAIRMENT_KEYS)):
+            raise toml.refuse(_unknown(IMPAIRMENT_KEYS), *path, name, unknown[0])
+        layer: dict[str, Any] = {}
+        for key in sub:
+            field = IMPAIRMENT_KEYS[key]
+            if field in layer:
+                raise toml.refuse("and its older name both given: give it once", *path, name, key)
+            layer[field] = toml.check(IMPAIRMENT[field], *path, name, key)
+        layers[name] = layer
+    both = layers.get("both", {})
+    return {**both, **layers.get("uplink", {})}, {**both, **layers.get("downlink", {})}
+
+
+def _spec(*layers: dict[str, Any], what: str) -> ImpairmentSpec:
+    merged: dict[str, Any] = {}
+    for layer in layers:
+        merged.update(layer)
+    try:
+        return ImpairmentSpec.from_dict(merged)
+    except ProtocolError as exc:  # every value was checked; a combination could still fail
+        raise ConfigError(f"{what}: {exc}") from None
+
+
+def merge(args: argparse.Namespace, toml: TomlFile | None = None) -> DaemonConfig:
     """TOML first, then flags. `[[arm]]` tables describe arms; top-level keys are defaults."""
-    unknown = set(table) - _TOP_KEYS - {"arm", "impairment"}
-    if unknown:
-        raise SystemExit(f"config: unknown keys {sorted(unknown)}; known: {sorted(_TOP_KEYS)}")
-    top = {k: v for k, v in table.items() if k not in ("arm", "impairment")}
+    table = toml.table if toml is not None else {}
+    if toml is not None and (unknown := sorted(set(table) - TOP_KEYS)):
+        raise toml.refuse(_unknown(TOP_KEYS), unknown[0])
     updates: dict[str, Any] = {}
-    for key in _SIMPLE:
-        if key in top:
-            updates[key] = top[key]
+    top: dict[str, Any] = {}
+    for key in table:
+        if toml is not None and key in DAEMON:
+            updates[key] = toml.check(DAEMON[key], key)
+        elif toml is not None and key in ARM:
+            top[key] = toml.check(ARM[key], key)
+    for key in DAEMON:
         value = getattr(args, key, None)
         if value is not None:
             updates[key] = value
     if "lab_token" not in updates and os.environ.get(TOKEN_ENV):
         updates["lab_token"] = os.environ[TOKEN_ENV]
-    if "firmware_version" in top:
-        updates["firmware"] = firmware_for(str(top["firmware_version"]))
+    if toml is not None and "firmware_version" in table:
+        text = toml.check(FIRMWARE_VERSION, "firmware_version")
+        try:
+            updates["firmware"] = firmware_for(text)
+        except ConfigError as exc:
+            raise exc.at(toml.where("firmware_version")) from None
     if args.firmware_version is not None:
         updates["firmware"] = args.firmware_version
     cfg = replace(DaemonConfig(), **updates)
 
-    toml_up, toml_down = _impairment_tables(table.get("impairment", {}), "impairment")
+    toml_up: dict[str, Any] = {}
+    toml_down: dict[str, Any] = {}
+    if toml is not None and "impairment" in table:
+        toml_up, toml_down = _impairment_layers(toml, "impairment")
     both = impairment_updates(args)
     flags_up = {**both, **impairment_updates(args, "uplink-")}
     flags_down = {**both, **impairment_updates(args, "downlink-")}
+    flags = {k: getattr(args, k) for k in ARM if getattr(args, k) is not None}
 
-    defaults = ArmConfig(
-        plant=args.plant or top.get("plant", "wxai"),
-        payload_kg=args.payload_kg
-        if args.payload_kg is not None
-        else float(top.get("payload_kg", 0.0)),
-        end_effector=args.end_effector or top.get("end_effector", "wxai_v0_follower"),
-    )
-    entries: list[dict[str, Any]]
-    if args.arm_ip:
-        entries = [{"ip": ip} for ip in args.arm_ip]
-    elif table.get("arm"):
-        entries = list(table["arm"])
-    else:
-        ips = top.get("arm_ip", "127.0.0.1")
-        entries = [{"ip": ip} for ip in ([ips] if isinstance(ips, str) else ips)]
+    entries = _arm_entries(args, toml)
     arms: list[ArmConfig] = []
     for n, entry in enumerate(entries):
-        if not isinstance(entry, dict) or set(entry) - _ARM_KEYS:
-            raise SystemExit(f"arm[{n}]: expected a table with keys {sorted(_ARM_KEYS)}")
-        arm_up, arm_down = _impairment_tables(entry.get("impairment", {}), f"arm[{n}].impairment")
-        ip = str(entry.get("ip", "127.0.0.1"))
+        own: dict[str, Any] = {}
+        arm_up: dict[str, Any] = {}
+        arm_down: dict[str, Any] = {}
+        ip = entry["ip"]
+        if toml is not None and entry.get("_toml"):
+            for key in entry["_toml"]:
+                if key in ARM:
+                    own[key] = toml.check(ARM[key], "arm", n, key)
+            if "impairment" in entry["_toml"]:
+                arm_up, arm_down = _impairment_layers(toml, "arm", n, "impairment")
         arms.append(
-            replace(
-                defaults,
+            ArmConfig(
                 ip=ip,
-                # Command-line flags win over the TOML's per-arm keys.
-                plant=args.plant or entry.get("plant", defaults.plant),
-                payload_kg=args.payload_kg
-                if args.payload_kg is not None
-                else float(entry.get("payload_kg", defaults.payload_kg)),
-                end_effector=args.end_effector or entry.get("end_effector", defaults.end_effector),
-                uplink=_spec(ImpairmentSpec(), toml_up, arm_up, flags_up, what=f"{ip} uplink"),
-                downlink=_spec(
-                    ImpairmentSpec(), toml_down, arm_down, flags_down, what=f"{ip} downlink"
-                ),
+                **{**top, **own, **flags},  # command-line flags win over the TOML's keys
+                uplink=_spec(toml_up, arm_up, flags_up, what=f"{ip} uplink"),
+                downlink=_spec(toml_down, arm_down, flags_down, what=f"{ip} downlink"),
             )
         )
-    for arm in arms:
-        if arm.plant not in PLANTS:
-            raise SystemExit(f"plant {arm.plant!r}: expected one of {', '.join(PLANTS)}")
-        try:
-            ipaddress.IPv4Address(arm.ip)
-        except ValueError:
-            raise SystemExit(f"arm ip {arm.ip!r}: expected an IPv4 address") from None
     if len({a.ip for a in arms}) != len(arms):
-        raise SystemExit("each arm needs its own address (the driver cannot choose ports)")
+        raise ConfigError("each arm needs its own address (the driver cannot choose ports)")
     if not is_loopback_host(cfg.lab_host) and not cfg.lab_token:
-        raise SystemExit(
+        raise ConfigError(
             f"--lab-host {cfg.lab_host}: a lab reachable off this host needs --lab-token"
         )
     return replace(cfg, arms=tuple(arms))
+
+
+def _arm_entries(args: argparse.Namespace, toml: TomlFile | None) -> list[dict[str, Any]]:
+    """One `{"ip": ..., "_toml": table or None}` per arm: the flags' addresses, else the
+    TOML's `[[arm]]` tables, else its `arm_ip` (one address or a list), else the default."""
+    if args.arm_ip:
+        return [{"ip": ip, "_toml": None} for ip in args.arm_ip]
+    if toml is None:
+        return [{"ip": ARM_IP.default, "_toml": None}]
+    table = toml.table
+    if "arm" in table:
+        arms = table["arm"]
+        if not isinstance(arms, list) or not arms:
+            raise toml.refuse("expected one or more [[arm]] tables", "arm")
+        out = []
+        for n, entry in enumerate(arms):
+            if not isinstance(entry, dict):
+                raise toml.refuse("expected a table", "arm", n)
+            if unknown := sorted(set(entry) - {*ARM, "ip", "impairment"}):
+                raise toml.refuse(_unknown({*ARM, "ip", "impairment"}), "arm", n, unknown[0])
+            ip = entry.get("ip", ARM_IP.default)
+            try:
+                ip = ipv4(ip, dotted(("arm", n, "ip")))
+            except ConfigError as exc:
+                raise exc.at(toml.where("arm", n, "ip")) from None
+            out.append({"ip": ip, "_toml": entry})
+        return out
+    ips = table.get("arm_ip", ARM_IP.default)
+    listed = [ips] if isinstance(ips, str) else ips
+    if not isinstance(listed, list) or not listed:
+        raise toml.refuse(f"{ips!r}; expected an IPv4 address or a list of them", "arm_ip")
+    try:
+        return [{"ip": ipv4(ip), "_toml": None} for ip in listed]
+    except ConfigError as exc:
+        raise exc.at(toml.where("arm_ip")) from None

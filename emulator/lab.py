@@ -27,9 +27,23 @@ from typing import Any
 
 import msgpack
 
-from protocol.lab import FAULT_KINDS, LAB_PORT, TOPICS, WATCHDOG_ACTIONS, ImpairmentSpec, pack
+from protocol.lab import (
+    ADVANCE_DT_S,
+    FAULT_KINDS,
+    SUBSCRIBE_RATE_HZ,
+    TOPICS,
+    WATCHDOG_ACTIONS,
+    ImpairmentSpec,
+    pack,
+)
+from protocol.settings import EXIT_USAGE, PAYLOAD_KG, WATCHDOG_MS, ConfigError, Parser, Setting
 
 from .config import TOKEN_ENV, add_impairment_flags, impairment_updates
+from .settings import LAB_HOST, LAB_PORT
+
+TIMEOUT_S = Setting("timeout", float, 10.0, "seconds to wait for the lab", "s", 0.0, 3600.0, True)
+COUNT = Setting("count", int, 0, "stop after N samples (0: never)", "", 0, 2**31)
+JOINT = Setting("joint", int, None, "joint index, 0-6 (clear: default every joint)", "", 0, 6)
 
 
 class LabRefused(RuntimeError):
@@ -248,16 +262,16 @@ def render(args: argparse.Namespace, reply: dict[str, Any]) -> str:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="python -m emulator.lab",
         description="Talk to a running emulator's lab control plane (msgpack over TCP).",
     )
-    p.add_argument("--lab-host", default="127.0.0.1", help="default 127.0.0.1")
-    p.add_argument("--lab-port", type=int, default=LAB_PORT, help=f"default {LAB_PORT}")
+    LAB_HOST.add_to(p, default=LAB_HOST.default, help="default 127.0.0.1")
+    LAB_PORT.add_to(p, default=LAB_PORT.default)
     p.add_argument("--lab-token", default=os.environ.get(TOKEN_ENV), help=f"default ${TOKEN_ENV}")
     p.add_argument("--arm", type=_arm, help="IP address or index of the arm (default: arm 0)")
     p.add_argument("--json", action="store_true", help="print the raw reply as JSON")
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the lab")
+    TIMEOUT_S.add_to(p, default=TIMEOUT_S.default)
     sub = p.add_subparsers(dest="command", required=True)
 
     status = sub.add_parser("status", help="daemon and arm status (every arm unless --arm)")
@@ -277,33 +291,39 @@ def parser() -> argparse.ArgumentParser:
     fault = sub.add_parser("fault", help="inject or clear a fault")
     fault.add_argument("action", choices=("inject", "clear"))
     fault.add_argument("kind", choices=(*FAULT_KINDS, "all"), help="all: clear only")
-    fault.add_argument("--joint", type=int, help="0-6 (clear: default every joint)")
+    JOINT.add_to(fault)
     fault.add_argument("--rate", type=float, help="overheat: initial climb, °C/s (default 1)")
     fault.add_argument("--std", type=float, help="encoder_noise: rad (default 0.001)")
     fault.add_argument("--bias", type=float, help="encoder_bias: rad (default 0.01)")
     fault.add_argument("--cool", action="store_true", help="clear overheat: back to ambient")
 
     payload = sub.add_parser("payload", help="set the mass at the tool (wxai plant)")
-    payload.add_argument("kg", type=float)
+    PAYLOAD_KG.add_to(payload, "kg", help=PAYLOAD_KG.allowed())
     sub.add_parser("reset", help="power-cycle the arm at rest (faults cleared, EEPROM kept)")
 
     watchdog = sub.add_parser("watchdog", help="what happens after real-time silence")
     watchdog.add_argument("action", choices=WATCHDOG_ACTIONS)
-    watchdog.add_argument("--timeout-ms", type=float, default=100.0)
+    WATCHDOG_MS.add_to(watchdog, "--timeout-ms", dest="timeout_ms", default=WATCHDOG_MS.default)
 
     advance = sub.add_parser("advance", help="virtual clock: run the loop DT seconds")
-    advance.add_argument("dt_s", type=float, metavar="DT")
+    ADVANCE_DT_S.add_to(advance, "dt_s", metavar="DT")
     advance.add_argument("--expect-inputs", type=int)
 
     stream = sub.add_parser("subscribe", help="print subscription samples as JSON lines")
     stream.add_argument("--topics", nargs="+", choices=TOPICS, default=["ticks"])
-    stream.add_argument("--rate-hz", type=float, default=10.0)
-    stream.add_argument("--count", type=int, default=0, help="stop after N samples (0: never)")
+    SUBSCRIBE_RATE_HZ.add_to(stream, default=10.0)
+    COUNT.add_to(stream, default=COUNT.default)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    try:
+        args = parser().parse_args(argv)
+        if args.command == "set-impairment":
+            impairment_updates(args)  # a refused flag combination, before any connection
+    except ConfigError as exc:
+        print(f"python -m emulator.lab: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         lab = LabConnection(args.lab_host, args.lab_port, args.lab_token, args.timeout)
     except OSError as exc:
@@ -318,9 +338,6 @@ def main(argv: list[str] | None = None) -> int:
     except LabRefused as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    except SystemExit as exc:  # a flag combination impairment_updates refuses
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     except (OSError, ConnectionError) as exc:
         print(f"error: lab connection: {exc}", file=sys.stderr)
         return 3

@@ -63,6 +63,9 @@ class ConfigError(ValueError):
 
 
 def _bound(x: float) -> str:
+    """A range end as a person writes it: 3600000, not 3.6e+06; 0.1, not 0.1000000000000000055."""
+    if isinstance(x, float) and x.is_integer() and abs(x) < 1e15:
+        return str(int(x))
     return f"{x:g}" if isinstance(x, float) else str(x)
 
 
@@ -197,7 +200,8 @@ class Setting:
         default = "" if self.default is None else f"; default {self.default}"
         text = f"{self.help}{unit}: {self.allowed()}{default}"
         kwargs.setdefault("help", text.replace("%", "%%"))  # argparse formats help with %
-        kwargs.setdefault("dest", self.name)
+        if names[0].startswith("-"):
+            kwargs.setdefault("dest", self.name)
         return parser.add_argument(*names, **kwargs)
 
 
@@ -208,7 +212,7 @@ class Parser(argparse.ArgumentParser):
     """
 
     def error(self, message: str) -> NoReturn:
-        raise ConfigError(f"{self.prog}: {message}")
+        raise ConfigError(message)
 
 
 def percent(name: str, help: str, default: float = 0.0, **kw: Any) -> Setting:

@@ -15,7 +15,7 @@ from lockstep import Lockstep, address, daemon, efforts, positions
 
 from client.driver import ArmDriver
 from client.lab import LabClient, LabError
-from emulator.config import TOKEN_ENV, load
+from emulator.config import TOKEN_ENV, ConfigError, load
 from emulator.server import LoopTiming
 from protocol.lab import MAX_LAB_MESSAGE
 from protocol.ports import free_port
@@ -243,7 +243,7 @@ async def test_token_is_checked_on_every_request() -> None:
 def test_a_lab_off_loopback_needs_a_token(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv(TOKEN_ENV, raising=False)
     for host in ("0.0.0.0", "192.168.1.10", "::", "lab.example.com"):
-        with pytest.raises(SystemExit, match="needs --lab-token"):
+        with pytest.raises(ConfigError, match="needs --lab-token"):
             load(["--lab-host", host])
         assert load(["--lab-host", host, "--lab-token", "t"]).lab_token == "t"
     for host in ("127.0.0.1", "127.0.0.9", "::1", "localhost"):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from emulator.config import load, parser
+from emulator.config import ConfigError, load, parser
 from protocol.lab import ImpairmentSpec
 
 
@@ -41,9 +41,9 @@ def test_gemodel_defaults_follow_netem() -> None:
     assert up == down
     assert (up.loss_model, up.ge_p_pct, up.ge_r_pct) == ("gilbert_elliott", 2.0, 100.0)
     assert (up.ge_loss_bad_pct, up.ge_loss_good_pct) == (100.0, 0.0)
-    with pytest.raises(SystemExit, match="P \\[R"):
+    with pytest.raises(ConfigError, match="P \\[R"):
         load(["--loss-gemodel", "1", "2", "3", "4", "5"])
-    with pytest.raises(SystemExit, match="choose one loss model"):
+    with pytest.raises(ConfigError, match="choose one loss model"):
         load(["--loss-pct", "1", "--loss-gemodel", "1"])
 
 
@@ -57,7 +57,7 @@ def test_gemodel_defaults_follow_netem() -> None:
     ],
 )
 def test_bad_flag_values_are_refused(argv: list[str]) -> None:
-    with pytest.raises(SystemExit):
+    with pytest.raises(ConfigError):
         load(argv)
 
 
@@ -103,9 +103,9 @@ ge_r_pct = 25
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("latency_ms = 40", "unknown keys"),
+        ("latency_ms = 40", "latency_ms: unknown key"),
         ("[impairment.sideways]\ndelay_ms = 1", "expected tables named"),
-        ("[impairment.uplink]\ndelay = 1", "unknown keys"),
+        ("[impairment.uplink]\ndelay = 1", "bad.toml:2: impairment.uplink.delay: unknown key"),
         ("[impairment.uplink]\nloss_pct = 200", "loss_pct"),
         ('[[arm]]\nip = "127.0.0.2"\ncolour = "red"', "arm\\[0\\]"),
         ('[[arm]]\nip = "not-an-ip"', "expected an IPv4 address"),
@@ -116,7 +116,7 @@ ge_r_pct = 25
 def test_bad_toml_is_refused_with_a_reason(tmp_path: Path, text: str, message: str) -> None:
     config = tmp_path / "bad.toml"
     config.write_text(text)
-    with pytest.raises(SystemExit, match=message):
+    with pytest.raises(ConfigError, match=message):
         load(["--config", str(config)])
 
 
@@ -125,7 +125,7 @@ def test_many_arm_flags_and_toml_list() -> None:
         "127.0.0.2",
         "127.0.0.3",
     ]
-    with pytest.raises(SystemExit, match="its own address"):
+    with pytest.raises(ConfigError, match="its own address"):
         load(["--arm-ip", "127.0.0.2", "--arm-ip", "127.0.0.2"])
 
 

@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 
+from emulator.config import ConfigError
 from emulator.config import load as load_config
 from soak import faults
 
@@ -89,7 +90,7 @@ def test_which_lab_hosts_need_a_token(
     if allowed:
         assert load_config(["--lab-host", host]).lab_token is None
     else:
-        with pytest.raises(SystemExit, match="needs --lab-token"):
+        with pytest.raises(ConfigError, match="needs --lab-token"):
             load_config(["--lab-host", host])
         assert load_config(["--lab-host", host, "--lab-token", "t"]).lab_token == "t"
         monkeypatch.setenv("INERVE_LAB_TOKEN", "from-env")

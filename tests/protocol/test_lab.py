@@ -13,7 +13,6 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from protocol.errors import ProtocolError
-from protocol.settings import JITTER_MS, LATENCY_MS, PAYLOAD_KG, WATCHDOG_MS
 from protocol.lab import (
     DIRECTIONS,
     DISTRIBUTIONS,
@@ -42,6 +41,7 @@ from protocol.lab import (
     parse_request,
     request_to_dict,
 )
+from protocol.settings import JITTER_MS, LATENCY_MS, PAYLOAD_KG, WATCHDOG_MS
 
 NAN, INF = math.nan, math.inf
 
@@ -229,7 +229,10 @@ typed_requests: st.SearchStrategy[LabRequest] = st.one_of(
     st.builds(SetImpairmentRequest, specs, st.sampled_from(DIRECTIONS), arms),
     faults,
     st.builds(
-        WatchdogRequest, st.sampled_from(WATCHDOG_ACTIONS), _num(WATCHDOG_MS.lo, WATCHDOG_MS.hi), arms
+        WatchdogRequest,
+        st.sampled_from(WATCHDOG_ACTIONS),
+        _num(WATCHDOG_MS.lo, WATCHDOG_MS.hi),
+        arms,
     ),
     st.builds(PayloadRequest, _num(PAYLOAD_KG.lo, PAYLOAD_KG.hi), arms),
     st.builds(ResetRequest, arms),
