@@ -17,10 +17,11 @@ from protocol.settings import EXIT_USAGE, ConfigError
 
 from .config import DaemonConfig, load
 from .logs import configure_logging
-from .server import Daemon
 
 
 async def serve(config: DaemonConfig) -> None:
+    from .server import Daemon  # here, not above: a refused setting answers before MuJoCo loads
+
     daemon = Daemon(config)
     await daemon.start()
     stop = asyncio.Event()

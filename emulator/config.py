@@ -141,7 +141,8 @@ def add_impairment_flags(
         s = IMPAIRMENT[field]
         flags = [f"--{prefix}{name.replace('_', '-')}" for name in s.names]
         metavar = "MS" if s.unit == "ms" else "PCT"
-        s.add_to(p, *flags, dest=f"{d}{field}", metavar=metavar, help=f"{s.help}{suffix}")
+        text = f"{s.help}{suffix}: {s.allowed()}".replace("%", "%%")
+        s.add_to(p, *flags, dest=f"{d}{field}", metavar=metavar, help=text)
     p.add_argument(
         f"--{prefix}jitter-distribution",
         f"--{prefix}distribution",

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NoReturn
@@ -196,20 +197,30 @@ class Setting:
             kwargs.setdefault("type", self.argtype())
         if self.choices:
             kwargs.setdefault("choices", self.choices)
-        unit = f" ({self.unit})" if self.unit and self.kind in (int, float) else ""
+        if self.unit.isalpha() and names[0].startswith("-"):
+            kwargs.setdefault("metavar", self.unit.upper())  # --rate-hz HZ
+        allowed = "" if self.kind is str and not self.choices else f": {self.allowed()}"
         default = "" if self.default is None else f"; default {self.default}"
-        text = f"{self.help}{unit}: {self.allowed()}{default}"
-        kwargs.setdefault("help", text.replace("%", "%%"))  # argparse formats help with %
+        kwargs.setdefault("help", f"{self.help}{allowed}{default}".replace("%", "%%"))
         if names[0].startswith("-"):
             kwargs.setdefault("dest", self.name)
         return parser.add_argument(*names, **kwargs)
 
 
+_NEGATIVE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.I)
+
+
 class Parser(argparse.ArgumentParser):
     """argparse whose usage errors raise `ConfigError` (one line) instead of exiting.
 
-    `--help` still prints and exits 0, as a person asking for help expects.
+    `--help` still prints and exits 0, as a person asking for help expects. A word such as
+    `-1e3` or `-inf` after a flag is read as its (negative) value, so the refusal can name the
+    value; argparse alone takes them for unknown flags ("expected one argument").
     """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE
 
     def error(self, message: str) -> NoReturn:
         raise ConfigError(message)
