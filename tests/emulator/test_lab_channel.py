@@ -199,7 +199,9 @@ async def test_lab_answers_bad_frames_and_keeps_serving() -> None:
         assert unknown == {"ok": False, "id": 1, "error": unknown["error"]}
         assert "op: unknown operation 'explode'" in unknown["error"]
         assert (
-            wrong["ok"] is False and wrong["id"] == 2 and "kg: expected a number" in wrong["error"]
+            wrong["ok"] is False
+            and wrong["id"] == 2
+            and "kg: 'heavy'; expected a finite" in wrong["error"]
         )
         assert not_a_map["ok"] is False and "expected a map" in not_a_map["error"]
         assert fine["ok"] is True and fine["id"] == 4, "the same connection keeps serving"
