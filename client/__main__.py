@@ -25,14 +25,15 @@ from .experiments import augmented, bryson, latency, sweep
 from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
 from .experiments.session import Session
+from .settings import EXIT_USAGE, ConfigError, Parser, declare
 from .traces import TraceSink
 
 Runner = Callable[[Session, Callable[..., None], Progress], Awaitable[dict[str, Any]]]
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m client", description=__doc__)
-    common = argparse.ArgumentParser(add_help=False)
+    p = Parser(prog="python -m client", description=__doc__)
+    common = Parser(add_help=False)
     common.add_argument("--host", default="127.0.0.1", help="the controller's address")
     common.add_argument("--lab-host", default="127.0.0.1", help="the emulator's lab address")
     common.add_argument("--lab-port", type=int, default=LAB_PORT)
@@ -80,7 +81,7 @@ def parser() -> argparse.ArgumentParser:
     _tolerances(b)
     b.add_argument("--step", type=float, default=0.05)
     arm_experiments.add_parser(sub, [common])
-    return p
+    return declare(p)  # every declared value checked while parsing (client/settings.py)
 
 
 def _tolerances(p: argparse.ArgumentParser) -> None:
@@ -203,14 +204,19 @@ def hold_until_interrupted() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = parser()
-    args = p.parse_args(argv)
+    try:
+        args = p.parse_args(argv)
+    except ConfigError as exc:  # a refused value: one line, before any connection
+        print(f"{p.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     if args.experiment == "arm":  # the coupled arm keeps its own sink (the 3D arm)
         asyncio.run(arm_experiments.run(args))
         return 0
     try:
         sink = TraceSink(args.rerun, args.experiment)
     except ValueError as exc:
-        p.error(str(exc))
+        print(f"{p.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     if sink.serving:
         print(f"rerun: serving at {sink.url} (view: rerun {sink.url})", file=sys.stderr, flush=True)
     try:
