@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,6 @@ from .settings import (
     LAB_TOKEN,
     LOG_LEVEL,
     PLANT,
-    PLANTS,
     RATE_HZ,
     SEED,
     TOP_KEYS,
@@ -79,8 +78,6 @@ class DaemonConfig:
     tcp_port: int = 50001
     udp_port: int = 50000
 
-
-__all__ = ["PLANTS", "ArmConfig", "ConfigError", "DaemonConfig", "firmware_for", "load"]
 
 DIRECTION_PREFIXES = {"": "both directions", "uplink-": "uplink", "downlink-": "downlink"}
 """Flag prefixes: none means both directions; a named direction wins over the unprefixed flag."""
@@ -137,12 +134,12 @@ def add_impairment_flags(
     destinations are `ImpairmentSpec`'s fields (`delay_ms` for `--latency-ms`)."""
     d = prefix.replace("-", "_")
     suffix = f", {what}" if what else ""
-    for field in ("delay_ms", "jitter_ms", "correlation_pct", "loss_pct", "duplicate_pct"):
-        s = IMPAIRMENT[field]
+    for attr in ("delay_ms", "jitter_ms", "correlation_pct", "loss_pct", "duplicate_pct"):
+        s = IMPAIRMENT[attr]
         flags = [f"--{prefix}{name.replace('_', '-')}" for name in s.names]
         metavar = "MS" if s.unit == "ms" else "PCT"
         text = f"{s.help}{suffix}: {s.allowed()}".replace("%", "%%")
-        s.add_to(p, *flags, dest=f"{d}{field}", metavar=metavar, help=text)
+        s.add_to(p, *flags, dest=f"{d}{attr}", metavar=metavar, help=text)
     p.add_argument(
         f"--{prefix}jitter-distribution",
         f"--{prefix}distribution",
@@ -308,10 +305,10 @@ def _impairment_layers(toml: TomlFile, *path: str | int) -> tuple[dict[str, Any]
             raise toml.refuse(_unknown(IMPAIRMENT_KEYS), *path, name, unknown[0])
         layer: dict[str, Any] = {}
         for key in sub:
-            field = IMPAIRMENT_KEYS[key]
-            if field in layer:
+            attr = IMPAIRMENT_KEYS[key]
+            if attr in layer:
                 raise toml.refuse("and its older name both given: give it once", *path, name, key)
-            layer[field] = toml.check(IMPAIRMENT[field], *path, name, key)
+            layer[attr] = toml.check(IMPAIRMENT[attr], *path, name, key)
         layers[name] = layer
     both = layers.get("both", {})
     return {**both, **layers.get("uplink", {})}, {**both, **layers.get("downlink", {})}
@@ -364,27 +361,15 @@ def merge(args: argparse.Namespace, toml: TomlFile | None = None) -> DaemonConfi
     flags_down = {**both, **impairment_updates(args, "downlink-")}
     flags = {k: getattr(args, k) for k in ARM if getattr(args, k) is not None}
 
-    entries = _arm_entries(args, toml)
-    arms: list[ArmConfig] = []
-    for n, entry in enumerate(entries):
-        own: dict[str, Any] = {}
-        arm_up: dict[str, Any] = {}
-        arm_down: dict[str, Any] = {}
-        ip = entry["ip"]
-        if toml is not None and entry.get("_toml"):
-            for key in entry["_toml"]:
-                if key in ARM:
-                    own[key] = toml.check(ARM[key], "arm", n, key)
-            if "impairment" in entry["_toml"]:
-                arm_up, arm_down = _impairment_layers(toml, "arm", n, "impairment")
-        arms.append(
-            ArmConfig(
-                ip=ip,
-                **{**top, **own, **flags},  # command-line flags win over the TOML's keys
-                uplink=_spec(toml_up, arm_up, flags_up, what=f"{ip} uplink"),
-                downlink=_spec(toml_down, arm_down, flags_down, what=f"{ip} downlink"),
-            )
+    arms = [
+        ArmConfig(
+            ip=entry.ip,
+            **{**top, **entry.keys, **flags},  # command-line flags win over the TOML's keys
+            uplink=_spec(toml_up, entry.uplink, flags_up, what=f"{entry.ip} uplink"),
+            downlink=_spec(toml_down, entry.downlink, flags_down, what=f"{entry.ip} downlink"),
         )
+        for entry in _arm_entries(args, toml)
+    ]
     if len({a.ip for a in arms}) != len(arms):
         raise ConfigError("each arm needs its own address (the driver cannot choose ports)")
     if not is_loopback_host(cfg.lab_host) and not cfg.lab_token:
@@ -394,36 +379,55 @@ def merge(args: argparse.Namespace, toml: TomlFile | None = None) -> DaemonConfi
     return replace(cfg, arms=tuple(arms))
 
 
-def _arm_entries(args: argparse.Namespace, toml: TomlFile | None) -> list[dict[str, Any]]:
-    """One `{"ip": ..., "_toml": table or None}` per arm: the flags' addresses, else the
-    TOML's `[[arm]]` tables, else its `arm_ip` (one address or a list), else the default."""
+@dataclass(frozen=True)
+class _ArmEntry:
+    """One arm as the TOML (or a flag) describes it, every value checked."""
+
+    ip: str
+    keys: dict[str, Any] = field(default_factory=dict)
+    uplink: dict[str, Any] = field(default_factory=dict)
+    downlink: dict[str, Any] = field(default_factory=dict)
+
+
+def _arm_entries(args: argparse.Namespace, toml: TomlFile | None) -> list[_ArmEntry]:
+    """The arms: the flags' addresses, else the TOML's `[[arm]]` tables, else its `arm_ip`
+    (one address or a list), else the default. The TOML's arms are checked even when flags
+    replace them: a mistake in a file is reported, not silently ignored."""
+    from_toml = _toml_arms(toml) if toml is not None else []
     if args.arm_ip:
-        return [{"ip": ip, "_toml": None} for ip in args.arm_ip]
-    if toml is None:
-        return [{"ip": ARM_IP.default, "_toml": None}]
+        return [_ArmEntry(ip) for ip in args.arm_ip]
+    return from_toml or [_ArmEntry(ARM_IP.default)]
+
+
+def _toml_arms(toml: TomlFile) -> list[_ArmEntry]:
     table = toml.table
-    if "arm" in table:
-        arms = table["arm"]
-        if not isinstance(arms, list) or not arms:
-            raise toml.refuse("expected one or more [[arm]] tables", "arm")
-        out = []
-        for n, entry in enumerate(arms):
-            if not isinstance(entry, dict):
-                raise toml.refuse("expected a table", "arm", n)
-            if unknown := sorted(set(entry) - {*ARM, "ip", "impairment"}):
-                raise toml.refuse(_unknown({*ARM, "ip", "impairment"}), "arm", n, unknown[0])
-            ip = entry.get("ip", ARM_IP.default)
-            try:
-                ip = ipv4(ip, dotted(("arm", n, "ip")))
-            except ConfigError as exc:
-                raise exc.at(toml.where("arm", n, "ip")) from None
-            out.append({"ip": ip, "_toml": entry})
-        return out
-    ips = table.get("arm_ip", ARM_IP.default)
-    listed = [ips] if isinstance(ips, str) else ips
-    if not isinstance(listed, list) or not listed:
-        raise toml.refuse(f"{ips!r}; expected an IPv4 address or a list of them", "arm_ip")
-    try:
-        return [{"ip": ipv4(ip), "_toml": None} for ip in listed]
-    except ConfigError as exc:
-        raise exc.at(toml.where("arm_ip")) from None
+    if "arm" not in table:
+        ips = table.get("arm_ip", [])
+        listed = [ips] if isinstance(ips, str) else ips
+        if not isinstance(listed, list) or ("arm_ip" in table and not listed):
+            raise toml.refuse(f"{ips!r}; expected an IPv4 address or a list of them", "arm_ip")
+        try:
+            return [_ArmEntry(ipv4(ip)) for ip in listed]
+        except ConfigError as exc:
+            raise exc.at(toml.where("arm_ip")) from None
+    arms = table["arm"]
+    if not isinstance(arms, list) or not arms:
+        raise toml.refuse("expected one or more [[arm]] tables", "arm")
+    out = []
+    known = {*ARM, "ip", "impairment"}
+    for n, entry in enumerate(arms):
+        if not isinstance(entry, dict):
+            raise toml.refuse("expected a table", "arm", n)
+        if unknown := sorted(set(entry) - known):
+            raise toml.refuse(_unknown(known), "arm", n, unknown[0])
+        try:
+            ip = ipv4(entry.get("ip", ARM_IP.default), dotted(("arm", n, "ip")))
+        except ConfigError as exc:
+            raise exc.at(toml.where("arm", n, "ip")) from None
+        keys = {k: toml.check(ARM[k], "arm", n, k) for k in entry if k in ARM}
+        up: dict[str, Any] = {}
+        down: dict[str, Any] = {}
+        if "impairment" in entry:
+            up, down = _impairment_layers(toml, "arm", n, "impairment")
+        out.append(_ArmEntry(ip, keys, up, down))
+    return out

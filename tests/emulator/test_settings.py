@@ -242,6 +242,18 @@ def test_toml_lines_are_found_for_nested_tables_and_arrays(tmp_path: Path) -> No
         load(["--config", str(path)])
 
 
+def test_a_toml_arm_replaced_by_flags_is_still_checked(tmp_path: Path) -> None:
+    path = tmp_path / "arm.toml"
+    path.write_text('[[arm]]\nip = "127.0.0.2"\nplant = "wxai"\npayload_kg = -0.5\n')
+    with pytest.raises(ConfigError, match=r"arm.toml:4: arm\[0\]\.payload_kg: -0.5"):
+        load(["--config", str(path), "--arm-ip", "127.0.0.9"])
+    path.write_text('arm_ip = ["127.0.0.2", "127.0.0.3"]\n')
+    assert [a.ip for a in load(["--config", str(path)]).arms] == ["127.0.0.2", "127.0.0.3"]
+    path.write_text('arm_ip = ["127.0.0.2", "::1"]\n')
+    with pytest.raises(ConfigError, match=r"arm.toml:1: arm_ip: '::1'; expected an IPv4"):
+        load(["--config", str(path)])
+
+
 # --- the lab checks what the command line checks -----------------------------------------------
 
 LAB_SHARED: list[tuple[Setting, Any]] = [
