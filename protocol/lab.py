@@ -80,6 +80,11 @@ class ImpairmentSpec:
     Gilbert–Elliott loss uses netem's four parameters (`loss gemodel p r 1-h 1-k`): p (good→bad),
     r (bad→good), and the loss probabilities in the bad state (netem's 1−h, default 100 %) and
     in the good state (netem's 1−k, default 0 %).
+
+    Each field is checked by its declaration in `protocol.settings.IMPAIRMENT`, as on the
+    emulator's command line and in its TOML. A request may name the delay `latency_ms` (its
+    name everywhere a person types it) or `delay_ms` (this field's name, still accepted and
+    still what replies carry, since the daemon's code reads the field by that name).
     """
 
     delay_ms: float = 0.0
