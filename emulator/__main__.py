@@ -16,11 +16,11 @@ import sys
 from protocol.settings import EXIT_USAGE, ConfigError
 
 from .config import DaemonConfig, load
-from .logs import configure_logging
+from .io.logs import configure_logging
 
 
 async def serve(config: DaemonConfig) -> None:
-    from .server import Daemon  # here, not above: a refused setting answers before MuJoCo loads
+    from .io.daemon import Daemon  # here, not above: a refused setting answers before MuJoCo loads
 
     daemon = Daemon(config)
     await daemon.start()
