@@ -6,7 +6,9 @@ mutated frames and lab messages to live daemons, both plants), `flood` (20 000 d
 for 10 s of garbage, of well-formed and of spoofed inputs, and an unpaced burst, while the
 lesson's host loop regulates; a second TCP client), `bounds` (stalled and trickled frames at
 the real 10 s bound, oversized frames, a lab message over 1 MiB) and `faults` (client killed
-mid-move, emulator killed and restarted, lab token rules, disk full). `--quick` runs every
+mid-move, emulator killed and restarted, lab token rules, disk full) and `churn` (100 000
+configure/cleanup sessions of the vendor driver; the daemon's VmRSS and fds must stay flat after
+the first 1 000). `--quick` runs every
 phase with small counts (a smoke test of the soak itself).
 """
 
@@ -30,7 +32,7 @@ from typing import Any
 from .daemon import REPO, launch, load, shutdown
 
 RESULTS = REPO / "soak" / "results"
-PHASES = ("fuzz", "engine", "blackbox", "flood", "bounds", "faults")
+PHASES = ("fuzz", "engine", "blackbox", "flood", "bounds", "faults", "churn")
 Row = dict[str, Any]
 
 
@@ -396,6 +398,28 @@ def phase_faults(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
     return rows
 
 
+def phase_churn(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
+    from .churn import churn
+
+    emu = launch("--plant", "wxai")
+    try:
+        r = churn(emu.ip, emu.process.pid, args.churn_cycles, args.churn_warmup)
+    finally:
+        shutdown(emu)
+    out["churn"] = r.as_dict()
+    lo, hi = r.fd_range
+    flat = hi - lo <= 1 and r.rss_slope_kib_per_1000 <= 64.0
+    return [
+        _row(
+            "configure/cleanup churn (vendor driver)",
+            inputs=r.cycles,
+            crashes=r.failed,
+            hangs=0,
+            notes=f"{'flat' if flat else 'GROWS'}: {r.summary()}",
+        )
+    ]
+
+
 RUNNERS: dict[str, Callable[[argparse.Namespace, dict[str, Any]], list[Row]]] = {
     "fuzz": phase_fuzz,
     "engine": phase_engine,
@@ -403,6 +427,7 @@ RUNNERS: dict[str, Callable[[argparse.Namespace, dict[str, Any]], list[Row]]] = 
     "flood": phase_flood,
     "bounds": phase_bounds,
     "faults": phase_faults,
+    "churn": phase_churn,
 }
 
 
@@ -452,6 +477,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--burst-seconds", type=float, default=3.0)
     p.add_argument("--trickle-every-s", type=float, default=4.0)
     p.add_argument("--trickle-hold-s", type=float, default=24.0)
+    p.add_argument("--churn-cycles", type=int, default=100_000, help="configure/cleanup sessions")
+    p.add_argument("--churn-warmup", type=int, default=1_000, help="sessions left out of the fit")
     p.add_argument("--json", type=Path, help=f"default: {RESULTS}/soak-<time>.json")
     return p
 
@@ -461,6 +488,7 @@ def quick(args: argparse.Namespace) -> None:
     args.datagrams, args.frames, args.lab_messages, args.batches = 3_000, 600, 200, 5
     args.flood_seconds, args.burst_seconds = 3.0, 1.0
     args.trickle_every_s, args.trickle_hold_s = 2.0, 6.0
+    args.churn_cycles, args.churn_warmup = 2_000, 500
 
 
 def main(argv: list[str] | None = None) -> int:

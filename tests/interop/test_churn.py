@@ -1,0 +1,45 @@
+"""Configure/cleanup churn of the vendor driver: the daemon's memory and descriptors stay flat.
+
+The bounded version of the soak's `churn` phase (soak/churn.py): a few hundred sessions
+(about 25 a second on a shared 2-CPU host) against one default daemon, after a warm-up. The
+fitted slopes are printed. File descriptors must not grow: a socket kept per session would
+add 1000 per 1000 cycles; the samples may catch the last session's socket not yet closed,
+hence a range of 2. Resident memory over a few hundred sessions is dominated by allocator
+noise, so the bound here only catches a gross leak (3 KiB or more per session); flatness
+after the first 1 000 sessions is the soak's to show.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+from interop_harness import REPO, Emulator
+
+pytest.importorskip(
+    "trossen_arm", reason="vendor driver trossen_arm not importable (no wheel for this platform)"
+)
+if not sys.platform.startswith("linux"):
+    pytest.skip("reads /proc", allow_module_level=True)
+
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+from soak.churn import churn
+
+pytestmark = pytest.mark.interop
+
+CYCLES, WARMUP = 500, 100
+RSS_SLOPE_KIB = 3072.0
+"""Per 1000 cycles, after the warm-up."""
+FD_SLOPE = 2.0
+
+
+def test_configure_cleanup_churn_leaves_the_daemon_flat(emulator: Emulator) -> None:
+    result = churn(emulator.ip, emulator.process.pid, CYCLES, WARMUP, max_seconds=15.0)
+    print("churn:", result.summary())
+    assert result.failed == 0, result.failures
+    assert result.cycles >= 250, f"only {result.cycles} cycles in 15 s"
+    lo, hi = result.fd_range
+    assert hi - lo <= 2, f"open fds ranged {lo}–{hi} after the warm-up"
+    assert abs(result.fd_slope_per_1000) <= FD_SLOPE
+    assert result.rss_slope_kib_per_1000 <= RSS_SLOPE_KIB, result.summary()

@@ -1,0 +1,398 @@
+"""Every vendor demo (trossen_arm 1.11 `demos/python`) against a default emulator.
+
+Each test starts `python -m emulator --plant wxai` with no other flag than its addresses
+(two `--arm-ip` for the two-arm demos), replays the demo call for call (demos_config.py,
+demos_motion.py) with the 1.11 driver of this environment, and asserts what the demo's
+comments promise, on the driver's readings and on the lab's ground truth (demos_checks.py).
+Where a demo loops 20 s or until a key press, the replay's docstring says how long it runs.
+Real time throughout: the vendor driver cannot follow the emulator's virtual clock.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from interop_harness import Emulator, next_address, wait_until
+
+ta = pytest.importorskip(
+    "trossen_arm", reason="vendor driver trossen_arm not importable (no wheel for this platform)"
+)
+
+import demos_checks as chk  # noqa: E402
+import demos_config as cfg  # noqa: E402
+import demos_motion as mot  # noqa: E402
+from demos_checks import CARTESIAN_TOL, CLOSED, HOME, JOINT_TOL, LIMITS, Sampler, Watch, near  # noqa: E402
+
+pytestmark = pytest.mark.interop
+
+POSE = [0.3, 0.8, 0.8, 0.2, -0.2, 0.3]
+LOW = [-0.4, 0.5, 0.4, -0.3, 0.3, -0.5]
+FIRMWARE = "1.11.1"
+HOLD_S = 10.0
+DRIFT_RAD = 1e-3
+"""Gravity compensation: at most 1 mrad of drift on any arm joint over 10 s."""
+TRACK_RAD = 0.05
+"""Teleoperation: the follower within 0.05 rad of the leader on every arm joint."""
+
+
+@pytest.fixture
+def one(start_emulator: Callable[..., Emulator]) -> Emulator:
+    return start_emulator("--plant", "wxai")
+
+
+@pytest.fixture
+def two(start_emulator: Callable[..., Emulator]) -> Emulator:
+    return start_emulator("--plant", "wxai", "--arm-ip", next_address())
+
+
+def _ips(emu: Emulator) -> list[str]:
+    return chk.ips_of(emu)
+
+
+# --- discovery and the CLI ----------------------------------------------------------------------
+
+
+def test_arm_discovery(one: Emulator) -> None:
+    chk.check_arm_discovery(cfg.arm_discovery([one.ip]), one.ip, FIRMWARE)
+
+
+CLI = Path(sys.executable).with_name("trossen-arm")
+
+
+def _cli(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
+    pytest.importorskip("typer", reason='the CLI needs its extra: pip install "trossen-arm[cli]"')
+    env = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1"}
+    return subprocess.run(
+        [str(CLI), *args], capture_output=True, text=True, timeout=timeout, env=env
+    )
+
+
+def test_cli_discover(one: Emulator) -> None:
+    """`trossen-arm discover`, scanning only the emulator's host octet."""
+    subnet, host = one.ip.rsplit(".", 1)
+    run = _cli("discover", "--subnet", subnet, "--start", host, "--end", host)
+    assert run.returncode == 0, run.stderr
+    row = next(line for line in run.stdout.splitlines() if f"│ {one.ip} " in line)
+    assert "wxai_v0" in row and FIRMWARE in row and "No error" in row, run.stdout
+
+
+def test_cli_identify(one: Emulator) -> None:
+    """`trossen-arm identify` opens the gripper to 30 mm and closes it to 10 mm."""
+    with Sampler(one) as sampler:
+        run = _cli("identify", "--ip", one.ip)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "Done." in run.stdout
+    gripper = [s[1][0][6] for s in sampler.samples]
+    assert max(gripper) == pytest.approx(0.030, abs=0.002)
+    assert chk.arms(one)[0]["positions"][6] == pytest.approx(0.010, abs=0.002)
+
+
+# --- configuration ------------------------------------------------------------------------------
+
+
+def test_configuration_in_yaml(one: Emulator, tmp_path: Path) -> None:
+    obs = cfg.configuration_in_yaml([one.ip], yaml=str(tmp_path / "configurations.yaml"))
+    assert obs["after"] == obs["before"], "loading the saved file changes nothing"
+    assert "192.168.1.2" in obs["yaml"] and "8.8.8.8" in obs["yaml"]
+    assert obs["before"]["modes"] == [0] * 7
+
+
+def test_configure_cleanup(two: Emulator) -> None:
+    watch = Watch(two)
+    chk.check_configure_cleanup(cfg.configure_cleanup(_ips(two), watch), watch)
+
+
+def test_set_factory_reset_flag(one: Emulator) -> None:
+    chk.check_set_factory_reset_flag(cfg.set_factory_reset_flag([one.ip]))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the emulator forgets the IP method across a reboot: after set_ip_method(dhcp) and "
+    "cleanup(True) get_ip_method() reads manual (ip_method is kept in EEPROM on hardware)",
+)
+def test_set_ip_method(one: Emulator) -> None:
+    """DHCP, then a reboot: no DHCP server answers on loopback, so the arm keeps its address
+    and the demo reconfigures there; the method read after the reboot is DHCP."""
+    obs = cfg.set_ip_method([one.ip])
+    assert (obs["current"], obs["new"]) == (int(ta.IPMethod.manual), int(ta.IPMethod.dhcp))
+    assert obs["after_reboot"] == int(ta.IPMethod.dhcp)
+
+
+def _answers(ip: str) -> bool:
+    try:
+        with socket.create_connection((ip, 50001), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the emulator keeps serving the old address after set_manual_ip and a reboot "
+    "(no rebinding to the new manual IP; the lab's status does not show the new address)",
+)
+def test_set_manual_ip(one: Emulator) -> None:
+    """After the reboot the arm answers at the new address (a free loopback one standing in
+    for 192.168.1.3) and the lab shows it there; the old address no longer answers."""
+    old, new = one.ip, next_address()
+
+    def moved() -> None:
+        wait_until(lambda: chk.ips_of(one) == [new], 3.0, f"the lab to show the arm at {new}")
+
+    obs = cfg.set_manual_ip([old, new], Watch(one, {"rebooted": moved}))
+    assert (obs["new"], obs["after_reboot"]) == (new, new)
+    assert not _answers(old)
+
+
+def test_set_joint_characteristics(one: Emulator) -> None:
+    """The demo's corrections are the controller's defaults, so a first session sets 1.0
+    everywhere (and leaves): the demo must then read 1.0, write its values, and read them
+    again after the reboot (joint characteristics live in EEPROM)."""
+    driver = ta.TrossenArmDriver()
+    driver.configure(ta.Model.wxai_v0, ta.StandardEndEffector.wxai_v0_leader, one.ip, False)
+    driver.set_effort_corrections([1.0] * 7)
+    driver.cleanup()
+    obs = cfg.set_joint_characteristics([one.ip])
+    want = [chk.f32(x) for x in cfg.EFFORT_CORRECTIONS]
+    assert obs["current"] == [1.0] * 7
+    assert obs["new"] == obs["helper_current"] == obs["helper_new"] == want
+    assert obs["after_reboot"] == want
+
+
+def test_set_joint_limits(one: Emulator) -> None:
+    chk.check_set_joint_limits(cfg.set_joint_limits([one.ip]))
+
+
+def _f32_rows(rows: list[list[float]]) -> list[list[float]]:
+    return [[chk.f32(x) for x in row] for row in rows]
+
+
+def test_set_joints(one: Emulator) -> None:
+    obs = cfg.set_joints([one.ip])
+    assert obs["after"] == _f32_rows(obs["standard"])
+
+
+def test_set_links(one: Emulator) -> None:
+    obs = cfg.set_links([one.ip])
+    assert obs["after"] == _f32_rows(obs["standard"])
+
+
+def test_set_motor_parameters(one: Emulator) -> None:
+    obs = cfg.set_motor_parameters([one.ip])
+    want = [{mode: _f32_rows(loops) for mode, loops in joint.items()} for joint in obs["latest"]]
+    # The emulator boots with the vendor's defaults, whose values equal wxai_v0_latest in
+    # 1.11.0: the write is checked by the read-back, not by a change.
+    assert obs["after"] == want
+
+
+def test_set_mode(one: Emulator) -> None:
+    watch = Watch(one)
+    chk.check_set_mode(cfg.set_mode([one.ip], watch), watch)
+
+
+def test_joint_characteristics_finetune(one: Emulator) -> None:
+    """Three typed increments (1e-3, 2e-3, -3e-3) instead of a person's."""
+    watch = Watch(one)
+    chk.check_joint_characteristics_finetune(
+        cfg.joint_characteristics_finetune([one.ip], watch), watch
+    )
+
+
+# --- motion -------------------------------------------------------------------------------------
+
+
+def test_simple_move(one: Emulator) -> None:
+    watch = Watch(one)
+    chk.check_simple_move(mot.simple_move([one.ip], watch), watch)
+
+
+def test_gripper_torque(one: Emulator) -> None:
+    watch = Watch(one)
+    chk.check_gripper_torque(mot.gripper_torque([one.ip], watch), watch)
+
+
+def test_mixed_interpolation_space(one: Emulator) -> None:
+    watch = Watch(one)
+    chk.check_mixed_interpolation_space(mot.mixed_interpolation_space([one.ip], watch), watch)
+
+
+def test_cartesian_position(one: Emulator) -> None:
+    """Every one of the 14 Cartesian moves ends at its goal (position within 3 mm, angles
+    within 0.01 rad), the tool frame being the flange."""
+    obs = mot.cartesian_position([one.ip])
+    for k, m in enumerate(obs["moves"][:-1]):
+        near(m["reached"][:3], m["goal"][:3], CARTESIAN_TOL, f"move {k} position")
+        near(m["reached"][3:], m["goal"][3:], 0.01, f"move {k} orientation")
+    # The last goal is the start: the idle arm sagged a little below joint 1's lower limit
+    # before the demo, so the move ends at the nearest reachable pose.
+    near(obs["moves"][-1]["reached"][:3], obs["start"][:3], 0.01, "back at the start")
+
+
+def _check_compliance(obs: dict[str, Any]) -> None:
+    start, up, fwd = obs["start"], obs["up"], obs["forward"]
+    assert up[2] - start[2] == pytest.approx(0.1, abs=CARTESIAN_TOL), "rose 0.1 m"
+    near(fwd[:3], obs["setpoint"][:3], CARTESIAN_TOL, "forward 0.1 m")
+    assert obs["hold_worst_m"] < 0.005, "the virtual spring holds the raised pose"
+    near(obs["back"][:3], [start[0], start[1], start[2] + 0.1], CARTESIAN_TOL, "back 0.1 m")
+    near(obs["end"][:3], start[:3], 0.01, "down 0.1 m, at the start")
+
+
+def test_cartesian_external_effort(one: Emulator) -> None:
+    obs = mot.cartesian_external_effort([one.ip], seconds=2.0)
+    print(f"cartesian external effort: {obs['loops']} loops, worst {obs['hold_worst_m']:.4f} m")
+    _check_compliance(obs)
+
+
+def test_cartesian_velocity(one: Emulator) -> None:
+    """Like the demo, the 1 kHz loop stops at its first overrun (on a shared 2-CPU host that
+    is often the first iteration); the hold until then and the way back are asserted."""
+    obs = mot.cartesian_velocity([one.ip], seconds=2.0)
+    print(f"cartesian velocity: {obs['loops']} loops, overran {obs['overran']}")
+    _check_compliance(obs)
+
+
+def _pchip_ok(run: dict[str, Any], sleep: list[float]) -> None:
+    """Home reached during the trajectory's 3–4 s hold, and back at the start at the end. The
+    start is where the idle arm sagged after configure, a little below the lower limit of
+    joints 1 and 2 (0 rad); the controller clamps that goal to the limit."""
+    assert run["home_error"] < 0.02, "the trajectory's home hold (3–4 s) is reached"
+    assert run["worst_tracking"] < 0.25, "the position loop's lag at the ~1.5 rad/s peak"
+    back = [
+        min(max(q, lim.position_min), lim.position_max)
+        for q, lim in zip(sleep, LIMITS[:7], strict=True)
+    ]
+    near(run["end"][:6], back[:6], 0.02, "back at the start pose")
+
+
+def test_move(one: Emulator) -> None:
+    """The 7 s PCHIP trajectory (not plotted: matplotlib is not a dependency here)."""
+    obs = mot.move([one.ip])
+    print(f"move: {obs['loops']} loops, tracking {obs['worst_tracking']:.4f} rad")
+    _pchip_ok(obs, obs["sleep"])
+
+
+def test_move_two(two: Emulator) -> None:
+    obs = mot.move_two(_ips(two))
+    _pchip_ok(obs["leader"], obs["sleeps"][0])
+    _pchip_ok(obs["follower"], obs["sleeps"][1])
+
+
+def _peak_wrist_velocity(sampler: Sampler) -> float:
+    return max(abs(s[2][0][5]) for s in sampler.samples)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the π step of joint 5 in 0 s trips no error: the wrist follows it with a sampled "
+    "peak of 9.2 rad/s, under its 9.42 rad/s velocity_max (tolerance 0)",
+)
+def test_error_recovery_and_logging(one: Emulator, tmp_path: Path) -> None:
+    """The step the arm cannot follow raises; after cleanup + configure(clear_error) the arm
+    returns to sleep; the driver's log lines reach the demo's Python logging file."""
+    with Sampler(one) as sampler:
+        obs = mot.error_recovery_and_logging([one.ip], log=str(tmp_path / "demo.log"))
+    print(f"error recovery: peak |v5| = {_peak_wrist_velocity(sampler):.3f} rad/s")
+    assert "Controller firmware version" in obs["log"], "the driver logs through Python logging"
+    near(obs["home"][:6], HOME, JOINT_TOL, "home")
+    near(obs["end"][:6], obs["sleep"][:6], JOINT_TOL, "back at sleep")
+    assert obs["error_information"] == "No error"
+    assert obs["error"] is not None, "the discontinuity raised"
+    assert "Joint limit exceeded" in obs["error"] or "Joint 5" in obs["error"], obs["error"]
+
+
+# --- effort modes -------------------------------------------------------------------------------
+
+
+def test_gravity_compensation(two: Emulator) -> None:
+    """Zero external effort holds the arm where it is left: at most 1 mrad of drift over 10 s,
+    at three poses (LOW, home, POSE), with the leader end effector on one arm and the
+    follower's on the other, both holding at the same time. (Not the pose the idle arm sags
+    to after configure: it lies below joints 1 and 2's lower limit, against the stop.)"""
+    ips = _ips(two)
+    drift: dict[tuple[int, int], float] = {}
+
+    def hold(arm: int, pose: int) -> None:
+        q0 = chk.arms(two)[arm]["positions"]
+        worst, t0 = 0.0, time.monotonic()
+        while time.monotonic() - t0 < HOLD_S:
+            q = chk.arms(two)[arm]["positions"]
+            worst = max(worst, *(abs(q[j] - q0[j]) for j in range(6)))
+            time.sleep(0.02)
+        drift[(arm, pose)] = worst
+
+    poses = (LOW, HOME, POSE)
+    errors: list[BaseException] = []
+
+    def run(arm: int, end_effector: str) -> None:
+        marks = {f"floating:{i}": (lambda i=i: hold(arm, i)) for i in range(3)}
+        try:
+            mot.gravity_compensation([ips[arm]], Watch(two, marks), end_effector, poses)
+        except BaseException as exc:
+            errors.append(exc)
+
+    threads = [
+        threading.Thread(target=run, args=(0, "wxai_v0_leader")),
+        threading.Thread(target=run, args=(1, "wxai_v0_follower")),
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60.0)
+    assert not errors, errors
+    print("gravity compensation drift (rad):", {k: f"{v:.2e}" for k, v in sorted(drift.items())})
+    assert len(drift) == 6
+    assert max(drift.values()) <= DRIFT_RAD, drift
+
+
+def test_gravity_compensation_partial(one: Emulator) -> None:
+    """Half the gravity compensation, from home: the arm sinks the way gravity pulls, and
+    the controller applied the half it was sent."""
+    obs = mot.gravity_compensation_partial([one.ip], seconds=1.0)
+    assert "error" not in obs, obs.get("error")
+    fell = obs["q1"][1] - obs["q0"][1]
+    gravity = obs["compensation"][1]
+    print(f"partial: joint 1 moved {fell:+.3f} rad in {obs['seconds']:.2f} s")
+    assert abs(fell) > 0.05
+    assert math.copysign(1, fell) == -math.copysign(1, gravity), "sinks with gravity"
+
+
+def test_teleoperation(two: Emulator) -> None:
+    """The lab pushes the leader's base like a hand (+1 Nm for 0.6 s, -1 Nm for 0.6 s, then
+    nothing) during a 4 s teleoperation (the demo's is 20 s): the follower tracks the leader
+    within 0.05 rad on every arm joint while the leader swings by more than 0.1 rad."""
+    window: dict[str, float] = {}
+
+    def push() -> None:
+        for effort in (1.0, -1.0, 0.0):
+            two.lab("disturbance", joint=0, effort=effort, arm=0)
+            time.sleep(0.6)  # the hand's push lasts 0.6 s: the experiment, not a sync
+
+    def start() -> None:
+        window["t0"] = time.monotonic()
+        threading.Thread(target=push, daemon=True).start()
+
+    watch = Watch(
+        two, {"teleoperating": start, "released": lambda: window.update(t1=time.monotonic())}
+    )
+    with Sampler(two) as sampler:
+        obs = mot.teleoperation(_ips(two), watch, seconds=4.0)
+    during = sampler.between(window["t0"] + 0.1, window["t1"])
+    swing = max(s[1][0][0] for s in during) - min(s[1][0][0] for s in during)
+    lag = max(max(abs(s[1][1][j] - s[1][0][j]) for j in range(6)) for s in during)
+    print(f"teleoperation: leader swing {swing:.3f} rad, worst follower error {lag:.4f} rad")
+    assert swing > 0.1
+    assert lag < TRACK_RAD
+    for end in obs["end"]:
+        near(end[:6], [0.0] * 6, JOINT_TOL, "both arms at zeros at the end")
+    assert obs["end"][0][6] <= CLOSED
