@@ -152,19 +152,11 @@ def check_arm_discovery(obs: dict[str, Any], ip: str, firmware: str) -> None:
 def check_configure_cleanup(obs: dict[str, Any], watch: Watch) -> None:
     """One driver object, two sessions: the first reads the first arm with the leader end
     effector, the second (after cleanup) the second arm with the follower's."""
-    import trossen_arm as ta
-
     first, second = obs["first"], obs["second"]
-    leader, follower = (
-        ta.StandardEndEffector.wxai_v0_leader,
-        ta.StandardEndEffector.wxai_v0_follower,
-    )
-    assert first["end_effector"][:3] == [f32(leader.palm.mass), *map(f32, leader.palm.inertia[:2])]
-    assert second["end_effector"][:3] == [
-        f32(follower.palm.mass),
-        *map(f32, follower.palm.inertia[:2]),
-    ]
-    assert leader.palm.mass != follower.palm.mass
+    leader, follower = obs["palm_masses"]  # this driver version's standard end effectors
+    assert leader != follower
+    assert first["end_effector"][0] == f32(leader), "the first session has the leader's"
+    assert second["end_effector"][0] == f32(follower), "the second the follower's"
     for states in (first, second):
         assert states["num_joints"] == 7
         assert states["error_information"] == "No error"

@@ -199,7 +199,8 @@ def configure_cleanup(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     mark("reconfigured")
     second = read_states(driver)
     driver.cleanup()
-    return {"first": first, "second": second}
+    standard = [ta.StandardEndEffector.wxai_v0_leader, ta.StandardEndEffector.wxai_v0_follower]
+    return {"first": first, "second": second, "palm_masses": [e.palm.mass for e in standard]}
 
 
 # --- settings that live in the controller (and the reboots that apply them) --------------------

@@ -50,9 +50,21 @@ def one(start_emulator: Callable[..., Emulator]) -> Emulator:
     return start_emulator("--plant", "wxai")
 
 
+def start_two(start_emulator: Callable[..., Emulator], *flags: str) -> Emulator:
+    """A daemon with two arms; the second address is probed free before the start, so if
+    another run takes it meanwhile (the daemon exits on the bind), try a fresh one."""
+    for attempt in range(3):
+        try:
+            return start_emulator("--plant", "wxai", *flags, "--arm-ip", next_address())
+        except AssertionError:
+            if attempt == 2:
+                raise
+    raise AssertionError("unreachable")
+
+
 @pytest.fixture
 def two(start_emulator: Callable[..., Emulator]) -> Emulator:
-    return start_emulator("--plant", "wxai", "--arm-ip", next_address())
+    return start_two(start_emulator)
 
 
 def _ips(emu: Emulator) -> list[str]:

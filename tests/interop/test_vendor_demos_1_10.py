@@ -3,8 +3,8 @@
 The same replays as test_vendor_demos.py, run by demos_run.py in the 1.10 driver's own
 interpreter (one environment holds one trossen_arm); the test answers each checkpoint after
 reading the lab, then applies the same checks. A subset that keeps this under a minute:
-discovery, the configuration demos whose calls 1.10 has, and the gripper and joint-space
-motion demos (Cartesian moves are covered by mixed_interpolation_space).
+discovery, the configuration demos whose calls 1.10 has, and two motion demos: simple_move
+(gripper external effort, joint moves) and mixed_interpolation_space (Cartesian moves).
 """
 
 from __future__ import annotations
@@ -14,13 +14,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from interop_harness import REPO, Emulator, next_address
+from interop_harness import REPO, Emulator
 
 pytest.importorskip(
     "trossen_arm", reason="vendor driver trossen_arm not importable (no wheel for this platform)"
 )
 
 import demos_checks as chk
+from test_vendor_demos import start_two
 
 pytestmark = pytest.mark.interop
 
@@ -46,7 +47,6 @@ DEMOS = [
     "set_mode",
     "joint_characteristics_finetune",
     "simple_move",
-    "gripper_torque",
     "mixed_interpolation_space",
 ]
 
@@ -55,8 +55,11 @@ DEMOS = [
 def test_demo_with_the_1_10_driver(start_emulator: Callable[..., Emulator], name: str) -> None:
     if not PYTHON.exists():
         pytest.skip(".venv-driver-1.10 not built (make driver-venvs; x86_64 only)")
-    extra = ["--arm-ip", next_address()] if name == "configure_cleanup" else []
-    emu = start_emulator("--plant", "wxai", "--firmware-version", "1.10", *extra)
+    flags = ("--firmware-version", "1.10")
+    if name == "configure_cleanup":
+        emu = start_two(start_emulator, *flags)
+    else:
+        emu = start_emulator("--plant", "wxai", *flags)
     ips = chk.ips_of(emu)
     watch = chk.Watch(emu)
     obs = chk.run_in_venv(str(PYTHON), name, ips, watch, SCRIPT)
