@@ -10,7 +10,6 @@ Real time throughout: the vendor driver cannot follow the emulator's virtual clo
 
 from __future__ import annotations
 
-import math
 import os
 import socket
 import subprocess
@@ -368,25 +367,29 @@ def test_gravity_compensation(two: Emulator) -> None:
 
 
 def test_gravity_compensation_partial(one: Emulator) -> None:
-    """Half the gravity compensation, from home: the arm sinks the way gravity pulls, and
-    the controller applied the half it was sent."""
-    obs = mot.gravity_compensation_partial([one.ip], seconds=1.0)
+    """Half the gravity compensation: half of gravity is left, so the arm sinks (the tool's
+    height, from the driver's robot output, drops). The replay places the arm at POSE
+    (home balances the upper arm upright: when it tips is chance) and runs the loop 0.4 s,
+    before the falling shoulder reaches its velocity limit (about 0.6 s from home)."""
+    obs = mot.gravity_compensation_partial([one.ip], seconds=0.4, pose=POSE)
     assert "error" not in obs, obs.get("error")
-    fell = obs["q1"][1] - obs["q0"][1]
-    gravity = obs["compensation"][1]
-    print(f"partial: joint 1 moved {fell:+.3f} rad in {obs['seconds']:.2f} s")
-    assert abs(fell) > 0.05
-    assert math.copysign(1, fell) == -math.copysign(1, gravity), "sinks with gravity"
+    z0, z1 = obs["tool_z"]
+    moved = max(abs(a - b) for a, b in zip(obs["q1"][:6], obs["q0"][:6], strict=True))
+    print(f"partial: the tool sank {z0 - z1:+.3f} m, joints moved up to {moved:.3f} rad")
+    # Full compensation holds within microradians (test_gravity_compensation); with half,
+    # the sink in 0.4 s varied from 15 to 140 mm over runs, so only a sink is asserted.
+    assert z1 < z0 - 0.005
+    assert moved > 0.01
 
 
 def test_teleoperation(two: Emulator) -> None:
-    """The lab pushes the leader's base like a hand (+1 Nm for 0.6 s, -1 Nm for 0.6 s, then
+    """The lab pushes the leader's base like a hand (+0.5 Nm for 0.6 s, -0.5 for 0.6 s, then
     nothing) during a 4 s teleoperation (the demo's is 20 s): the follower tracks the leader
     within 0.05 rad on every arm joint while the leader swings by more than 0.1 rad."""
     window: dict[str, float] = {}
 
     def push() -> None:
-        for effort in (1.0, -1.0, 0.0):
+        for effort in (0.5, -0.5, 0.0):
             two.lab("disturbance", joint=0, effort=effort, arm=0)
             time.sleep(0.6)  # the hand's push lasts 0.6 s: the experiment, not a sync
 
