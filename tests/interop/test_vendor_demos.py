@@ -10,6 +10,8 @@ Real time throughout: the vendor driver cannot follow the emulator's virtual clo
 
 from __future__ import annotations
 
+import functools
+import math
 import os
 import socket
 import subprocess
@@ -346,7 +348,9 @@ def test_gravity_compensation(two: Emulator) -> None:
     errors: list[BaseException] = []
 
     def run(arm: int, end_effector: str) -> None:
-        marks = {f"floating:{i}": (lambda i=i: hold(arm, i)) for i in range(3)}
+        marks: dict[str, Callable[[], None]] = {
+            f"floating:{i}": functools.partial(hold, arm, i) for i in range(3)
+        }
         try:
             mot.gravity_compensation([ips[arm]], Watch(two, marks), end_effector, poses)
         except BaseException as exc:
@@ -411,3 +415,52 @@ def test_teleoperation(two: Emulator) -> None:
     for end in obs["end"]:
         near(end[:6], [0.0] * 6, JOINT_TOL, "both arms at zeros at the end")
     assert obs["end"][0][6] <= CLOSED
+
+
+# --- the controller's log, as error_recovery_and_logging prints it -----------------------------
+
+
+def _log_times(message: str) -> list[float]:
+    """The 'driver connection lost at T s' times in the controller log an error carries."""
+    import re
+
+    return [float(t) for t in re.findall(r"driver connection lost at ([0-9.]+) s", message)]
+
+
+def test_controller_log_counts_from_power_on_and_from_each_reboot(one: Emulator) -> None:
+    """The log the driver appends to an error counts 'since powered on': from the daemon's
+    start, and again from each reboot (`cleanup(True)`), not from the host's boot."""
+    started = time.monotonic()
+    driver = ta.TrossenArmDriver()
+
+    def configure() -> None:
+        driver.configure(ta.Model.wxai_v0, ta.StandardEndEffector.wxai_v0_follower, one.ip, False)
+
+    def error_log() -> str:
+        driver.set_all_modes(ta.Mode.position)
+        driver.set_joint_position(0, math.nan, 0.0, False)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            try:
+                driver.get_all_positions()
+            except RuntimeError as exc:
+                return str(exc)
+        raise AssertionError("no error surfaced")
+
+    configure()
+    driver.cleanup()  # logged as a lost connection, at the controller's time
+    configure()
+    first = _log_times(error_log())
+    assert first and 0 <= first[-1] <= time.monotonic() - started
+    driver.cleanup()
+    driver.configure(ta.Model.wxai_v0, ta.StandardEndEffector.wxai_v0_follower, one.ip, True)
+    # The experiment: let the daemon's clock pass 1 s, so one not reset by the reboot shows.
+    time.sleep(max(0.0, started + 1.0 - time.monotonic()))
+    driver.cleanup(True)
+    rebooted = time.monotonic()
+    configure()
+    driver.cleanup()
+    configure()
+    second = _log_times(error_log())
+    assert second and 0 <= second[-1] <= time.monotonic() - rebooted
+    driver.cleanup()
