@@ -31,6 +31,16 @@ def fd_count(pid: int) -> int:
     return len(os.listdir(f"/proc/{pid}/fd"))
 
 
+def settled_fd_count(pid: int, reads: int = 10, interval_s: float = 0.005) -> int:
+    """The fewest open fds over a few reads 5 ms apart: the daemon closes a session's socket
+    when it next runs after the driver's cleanup, so a single read may still count it."""
+    counts = []
+    for _ in range(reads):
+        counts.append(fd_count(pid))
+        time.sleep(interval_s)
+    return min(counts)
+
+
 @dataclass
 class ChurnResult:
     """Samples after the warm-up: (cycle, VmRSS KiB, open fds), and their fitted slopes."""
@@ -113,7 +123,7 @@ def churn(
             driver.cleanup()
         result.cycles = n
         if n >= warmup and (n - warmup) % every == 0:
-            result.samples.append((n, rss_kib(pid), fd_count(pid)))
+            result.samples.append((n, rss_kib(pid), settled_fd_count(pid)))
         if max_seconds is not None and time.monotonic() - t0 > max_seconds:
             break
     result.seconds = time.monotonic() - t0

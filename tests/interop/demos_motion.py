@@ -20,8 +20,21 @@ from demos_config import HOME, Mark, Obs, _floats, _leader, no_mark, settle
 CARTESIAN = ta.InterpolationSpace.cartesian
 
 
+def _after(driver: Any) -> None:
+    """Before reading where a blocking move went: at most 1 s for the arm to come to rest.
+    A blocking call returns at its goal time; on a loaded host the driver's last setpoints
+    may still be on their way (a read-only pause; the demo's next command is unchanged)."""
+    settle(driver, timeout=1.0, quiet=0.1)
+
+
 def _cartesian(driver: Any) -> list[float]:
+    _after(driver)
     return _floats(driver.get_cartesian_positions())
+
+
+def _joints(driver: Any) -> list[float]:
+    _after(driver)
+    return _floats(driver.get_all_positions())
 
 
 # --- Cartesian ----------------------------------------------------------------------------------
@@ -161,7 +174,7 @@ def mixed_interpolation_space(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     driver.set_cartesian_positions(p, CARTESIAN)
     out["up_goal"], out["up"] = _floats(p), _cartesian(driver)
     driver.set_all_positions([0.0] * driver.get_num_joints())
-    out["zeros"] = _floats(driver.get_all_positions())
+    out["zeros"] = _joints(driver)
     p = driver.get_cartesian_positions()
     out["zeros_cartesian"] = _floats(p)
     p[0] += 0.1
@@ -171,6 +184,7 @@ def mixed_interpolation_space(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     out["raised_goal"], out["raised"] = _floats(p), _cartesian(driver)
     driver.set_gripper_mode(ta.Mode.external_effort)
     driver.set_gripper_external_effort(20)
+    _after(driver)
     out["gripper_opened"] = float(driver.get_gripper_position())
     mark("gripper_opened")
     p[0] -= 0.1
@@ -178,6 +192,7 @@ def mixed_interpolation_space(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     driver.set_cartesian_positions(p, ta.InterpolationSpace.joint)
     out["back_goal"], out["back"] = _floats(p), _cartesian(driver)
     driver.set_gripper_external_effort(-20)
+    _after(driver)
     out["gripper_closed"] = float(driver.get_gripper_position())
     mark("gripper_closed")
     driver.cleanup()
@@ -195,19 +210,19 @@ def simple_move(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     out: Obs = {}
     driver.set_gripper_mode(ta.Mode.external_effort)
     driver.set_gripper_external_effort(20.0, 5.0, True)
-    out["opened"] = _floats(driver.get_all_positions())
+    out["opened"] = _joints(driver)
     mark("opened")
     driver.set_arm_modes(ta.Mode.position)
     driver.set_arm_positions(np.array(HOME), 2.0, True)
-    out["home"] = _floats(driver.get_all_positions())
+    out["home"] = _joints(driver)
     mark("home")
     driver.set_gripper_mode(ta.Mode.external_effort)
     driver.set_gripper_external_effort(-20.0, 5.0, True)
-    out["closed"] = _floats(driver.get_all_positions())
+    out["closed"] = _joints(driver)
     mark("closed")
     driver.set_arm_modes(ta.Mode.position)
     driver.set_arm_positions(np.zeros(driver.get_num_joints() - 1), 2.0, True)
-    out["zeros"] = _floats(driver.get_all_positions())
+    out["zeros"] = _joints(driver)
     mark("zeros")
     driver.cleanup()
     return out
@@ -287,7 +302,7 @@ def move(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     driver.set_all_modes(ta.Mode.position)
     sleep_positions = np.array(driver.get_all_positions())
     (out,) = _pchip_run([driver], [_sleep_home_sleep(sleep_positions)], 7.0)
-    out["end"] = _floats(driver.get_all_positions())
+    out["end"] = _joints(driver)
     out["sleep"] = _floats(sleep_positions)
     driver.cleanup()
     return out
@@ -303,7 +318,7 @@ def move_two(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     sleeps = [np.array(leader.get_all_positions()), np.array(follower.get_all_positions())]
     runs = _pchip_run([leader, follower], [_sleep_home_sleep(s) for s in sleeps], 7.0)
     for run, driver in zip(runs, (leader, follower), strict=True):
-        run["end"] = _floats(driver.get_all_positions())
+        run["end"] = _joints(driver)
         driver.cleanup()
     return {"leader": runs[0], "follower": runs[1], "sleeps": [_floats(s) for s in sleeps]}
 
@@ -333,7 +348,7 @@ def error_recovery_and_logging(ips: Sequence[str], mark: Mark = no_mark, log: st
         home[1] = home[2] = np.pi / 2
         try:
             driver.set_all_positions(home)
-            out["home"] = _floats(driver.get_all_positions())
+            out["home"] = _joints(driver)
             home[5] += np.pi
             driver.set_all_positions(home, 0.0)
             mark("stepped")
@@ -345,7 +360,7 @@ def error_recovery_and_logging(ips: Sequence[str], mark: Mark = no_mark, log: st
             driver.configure(ta.Model.wxai_v0, ta.StandardEndEffector.wxai_v0_leader, ips[0], True)
             driver.set_all_modes(ta.Mode.position)
             driver.set_all_positions(sleep_positions)
-        out["end"] = _floats(driver.get_all_positions())
+        out["end"] = _joints(driver)
         out["sleep"] = _floats(sleep_positions)
         out["error_information"] = driver.get_error_information()
         driver.cleanup()
@@ -458,7 +473,7 @@ def teleoperation(ips: Sequence[str], mark: Mark = no_mark, seconds: float = 4.0
     for driver in (leader, follower):
         driver.set_all_modes(ta.Mode.position)
         driver.set_all_positions(np.zeros(driver.get_num_joints()), 2.0, True)
-    out = {"loops": loops, "end": [_floats(d.get_all_positions()) for d in (leader, follower)]}
+    out = {"loops": loops, "end": [_joints(d) for d in (leader, follower)]}
     for driver in (leader, follower):
         driver.cleanup()
     return out

@@ -3,10 +3,10 @@
 The bounded version of the soak's `churn` phase (soak/churn.py): a few hundred sessions
 (about 25 a second on a shared 2-CPU host) against one default daemon, after a warm-up. The
 fitted slopes are printed. File descriptors must not grow: a socket kept per session would
-add 1000 per 1000 cycles; the samples may catch the last session's socket not yet closed,
-hence a range of 2. Resident memory over a few hundred sessions is dominated by allocator
-noise, so the bound here only catches a gross leak (3 KiB or more per session); flatness
-after the first 1 000 sessions is the soak's to show.
+add 1000 per 1000 cycles (each sample is the fewest fds over 50 ms, so the last session's
+socket, closed when the daemon next runs, is not counted). Resident memory over a few
+hundred sessions is dominated by allocator noise, so the bound here only catches a gross
+leak (3 KiB or more per session); flatness after the first 1 000 is the soak's to show.
 """
 
 from __future__ import annotations
@@ -40,6 +40,6 @@ def test_configure_cleanup_churn_leaves_the_daemon_flat(emulator: Emulator) -> N
     assert result.failed == 0, result.failures
     assert result.cycles >= 250, f"only {result.cycles} cycles in 15 s"
     lo, hi = result.fd_range
-    assert hi - lo <= 2, f"open fds ranged {lo}–{hi} after the warm-up"
+    assert hi - lo <= 1, f"open fds ranged {lo}–{hi} after the warm-up"
     assert abs(result.fd_slope_per_1000) <= FD_SLOPE
     assert result.rss_slope_kib_per_1000 <= RSS_SLOPE_KIB, result.summary()
