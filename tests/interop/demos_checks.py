@@ -144,6 +144,7 @@ def run_in_venv(
 
 def check_arm_discovery(obs: dict[str, Any], ip: str, firmware: str) -> None:
     """The scan finds the arm: its address, model, firmware and error state."""
+    print(f"discovery: found after {obs['scans']} scan(s)")
     assert obs["found"] == [
         {"ip": ip, "model": "wxai_v0", "firmware": firmware, "error_state": "No error"}
     ]

@@ -70,12 +70,18 @@ def has(name: str) -> bool:
 
 def arm_discovery(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     """Scan for controllers. The demo scans 192.168.1.1–254; the replay scans only the
-    emulator's own host octet (other daemons on this host are not ours to probe)."""
+    emulator's own host octet (other daemons on this host are not ours to probe). With the
+    demo's 10 ms per host, a daemon on a loaded host may answer too late: as a person would,
+    the replay scans again, up to three times."""
     subnet, host = ips[0].rsplit(".", 1)
-    found = ta.TrossenArmDriver.discover(
-        subnet=subnet, ip_start=int(host), ip_end=int(host), timeout=0.01
-    )
+    scans, found = 0, []
+    while not found and scans < 3:
+        scans += 1
+        found = ta.TrossenArmDriver.discover(
+            subnet=subnet, ip_start=int(host), ip_end=int(host), timeout=0.01
+        )
     return {
+        "scans": scans,
         "found": [
             {
                 "ip": r.ip,
@@ -84,7 +90,7 @@ def arm_discovery(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
                 "error_state": ta.ERROR_INFORMATION[r.error_state],
             }
             for r in found
-        ]
+        ],
     }
 
 
