@@ -74,7 +74,7 @@ def arm_discovery(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     demo's 10 ms per host, a daemon on a loaded host may answer too late: as a person would,
     the replay scans again, up to three times."""
     subnet, host = ips[0].rsplit(".", 1)
-    scans, found = 0, []
+    scans, found = 0, list[Any]()
     while not found and scans < 3:
         scans += 1
         found = ta.TrossenArmDriver.discover(
