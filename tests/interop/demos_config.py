@@ -72,10 +72,12 @@ def arm_discovery(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
     """Scan for controllers. The demo scans 192.168.1.1–254; the replay scans only the
     emulator's own host octet (other daemons on this host are not ours to probe). With the
     demo's 10 ms per host, a daemon on a loaded host may answer too late: as a person would,
-    the replay scans again, up to three times."""
+    the replay scans again half a second later, up to three times."""
     subnet, host = ips[0].rsplit(".", 1)
     scans, found = 0, list[Any]()
     while not found and scans < 3:
+        if scans:
+            time.sleep(0.5)  # a person's pause before scanning again (a stall passes)
         scans += 1
         found = ta.TrossenArmDriver.discover(
             subnet=subnet, ip_start=int(host), ip_end=int(host), timeout=0.01
