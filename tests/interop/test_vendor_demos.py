@@ -129,11 +129,6 @@ def test_set_factory_reset_flag(one: Emulator) -> None:
     chk.check_set_factory_reset_flag(cfg.set_factory_reset_flag([one.ip]))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the emulator forgets the IP method across a reboot: after set_ip_method(dhcp) and "
-    "cleanup(True) get_ip_method() reads manual (ip_method is kept in EEPROM on hardware)",
-)
 def test_set_ip_method(one: Emulator) -> None:
     """DHCP, then a reboot: no DHCP server answers on loopback, so the arm keeps its address
     and the demo reconfigures there; the method read after the reboot is DHCP."""
@@ -150,11 +145,6 @@ def _answers(ip: str) -> bool:
         return False
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the emulator keeps serving the old address after set_manual_ip and a reboot "
-    "(no rebinding to the new manual IP; the lab's status does not show the new address)",
-)
 def test_set_manual_ip(one: Emulator) -> None:
     """After the reboot the arm answers at the new address (a free loopback one standing in
     for 192.168.1.3) and the lab shows it there; the old address no longer answers."""
