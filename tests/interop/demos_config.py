@@ -268,7 +268,7 @@ EFFORT_CORRECTIONS = [1.1, 1.1, 1.1, 1.25, 1.15, 1.15, 1.15]
 
 
 def set_joint_characteristics(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
-    """Set effort corrections through the characteristics and through the helper, reboot,
+    """Set effort corrections through the characteristics and through the dedicated setter, reboot,
     reconfigure, read them again (they live in the controller's EEPROM)."""
     driver = ta.TrossenArmDriver()
     _leader(driver, ips[0])
@@ -278,9 +278,9 @@ def set_joint_characteristics(ips: Sequence[str], mark: Mark = no_mark) -> Obs:
         characteristics[j].effort_correction = value
     driver.set_joint_characteristics(characteristics)
     out["new"] = [c.effort_correction for c in driver.get_joint_characteristics()]
-    out["helper_current"] = _floats(driver.get_effort_corrections())
+    out["dedicated_current"] = _floats(driver.get_effort_corrections())
     driver.set_effort_corrections(EFFORT_CORRECTIONS)
-    out["helper_new"] = _floats(driver.get_effort_corrections())
+    out["dedicated_new"] = _floats(driver.get_effort_corrections())
     driver.cleanup(True)
     mark("rebooted")
     _leader(driver, ips[0])

@@ -179,7 +179,7 @@ def test_set_joint_characteristics(one: Emulator) -> None:
     obs = cfg.set_joint_characteristics([one.ip])
     want = [chk.f32(x) for x in cfg.EFFORT_CORRECTIONS]
     assert obs["current"] == [1.0] * 7
-    assert obs["new"] == obs["helper_current"] == obs["helper_new"] == want
+    assert obs["new"] == obs["dedicated_current"] == obs["dedicated_new"] == want
     assert obs["after_reboot"] == want
 
 
