@@ -21,6 +21,7 @@ import math
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
@@ -32,7 +33,7 @@ from typing import Any
 from .daemon import REPO, launch, load, shutdown
 
 RESULTS = REPO / "soak" / "results"
-PHASES = ("fuzz", "engine", "blackbox", "flood", "bounds", "faults", "churn")
+PHASES = ("fuzz", "engine", "blackbox", "flood", "bounds", "faults", "churn", "settings")
 Row = dict[str, Any]
 
 
@@ -420,6 +421,37 @@ def phase_churn(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
     ]
 
 
+SETTINGS_TESTS = ("tests/emulator/test_settings.py", "tests/client/test_experiment_settings.py")
+
+
+def phase_settings(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
+    """The settings property tests with many more generated command lines and TOML files
+    (and daemons started to report their values back) than `make test` runs."""
+    env = {
+        **os.environ,
+        "INERVE_SETTINGS_EXAMPLES": str(args.settings_examples),
+        "INERVE_SETTINGS_DAEMONS": str(args.settings_daemons),
+    }
+    argv = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *SETTINGS_TESTS]
+    t0 = time.monotonic()
+    proc = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, check=False)
+    tail = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else proc.stderr[-200:]
+    out["settings"] = {
+        "returncode": proc.returncode,
+        "summary": tail,
+        "seconds": time.monotonic() - t0,
+    }
+    return [
+        _row(
+            "settings: generated flags and TOML",
+            inputs=args.settings_examples,
+            crashes=0 if proc.returncode == 0 else 1,
+            hangs=0,
+            notes=f"per property; {args.settings_daemons} daemons; {tail}",
+        )
+    ]
+
+
 RUNNERS: dict[str, Callable[[argparse.Namespace, dict[str, Any]], list[Row]]] = {
     "fuzz": phase_fuzz,
     "engine": phase_engine,
@@ -428,6 +460,7 @@ RUNNERS: dict[str, Callable[[argparse.Namespace, dict[str, Any]], list[Row]]] = 
     "bounds": phase_bounds,
     "faults": phase_faults,
     "churn": phase_churn,
+    "settings": phase_settings,
 }
 
 
@@ -479,6 +512,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--trickle-hold-s", type=float, default=24.0)
     p.add_argument("--churn-cycles", type=int, default=100_000, help="configure/cleanup sessions")
     p.add_argument("--churn-warmup", type=int, default=1_000, help="sessions left out of the fit")
+    p.add_argument("--settings-examples", type=int, default=2_000, help="per property")
+    p.add_argument("--settings-daemons", type=int, default=20)
     p.add_argument("--json", type=Path, help=f"default: {RESULTS}/soak-<time>.json")
     return p
 
@@ -488,6 +523,7 @@ def quick(args: argparse.Namespace) -> None:
     args.datagrams, args.frames, args.lab_messages, args.batches = 3_000, 600, 200, 5
     args.flood_seconds, args.burst_seconds = 3.0, 1.0
     args.trickle_every_s, args.trickle_hold_s = 2.0, 6.0
+    args.settings_examples, args.settings_daemons = 100, 3
     args.churn_cycles, args.churn_warmup = 2_000, 500
 
 
