@@ -233,6 +233,9 @@ def delay_independent_stable(A: ArrayLike, B: ArrayLike, K: ArrayLike) -> bool:
     k = gain(K, m, (n,))
     if spectral_radius(a) >= 1.0 - 1e-9:
         return False
+    if not np.any(k) or not np.any(b):
+        # No loop at all: the pencil is degenerate (NaN eigenvalues), the plant A is stable.
+        return True
     dc_gain = k @ np.linalg.solve(np.eye(n) - a, b)
     if np.linalg.norm(dc_gain, 2) >= 1.0:
         return False

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -179,6 +179,9 @@ def stable_loops(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return A, B, K
 
 
+@example(
+    (np.array([[0.5, 1e-311], [1e-311, 1e-311]]), np.zeros((2, 1)), np.zeros((1, 2)))
+).via("no loop: K = 0, B = 0, subnormal A (found by hypothesis)")
 @settings(max_examples=150, deadline=None)
 @given(stable_loops())
 def test_certificate_agrees_with_frequency_sweep(loop: tuple[np.ndarray, ...]) -> None:

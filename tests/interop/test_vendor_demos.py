@@ -116,7 +116,7 @@ def test_cli_identify(one: Emulator) -> None:
 def test_configuration_in_yaml(one: Emulator, tmp_path: Path) -> None:
     obs = cfg.configuration_in_yaml([one.ip], yaml=str(tmp_path / "configurations.yaml"))
     assert obs["after"] == obs["before"], "loading the saved file changes nothing"
-    assert "192.168.1.2" in obs["yaml"] and "8.8.8.8" in obs["yaml"]
+    assert one.ip in obs["yaml"] and "8.8.8.8" in obs["yaml"]  # its manual IP: its address
     assert obs["before"]["modes"] == [0] * 7
 
 
@@ -420,6 +420,13 @@ def _log_times(message: str) -> list[float]:
     return [float(t) for t in re.findall(r"driver connection lost at ([0-9.]+) s", message)]
 
 
+def _age_s(pid: int) -> float:
+    """How long process `pid` has run (from /proc: its start in clock ticks since boot)."""
+    start_ticks = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])
+    uptime = float(Path("/proc/uptime").read_text().split()[0])
+    return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
+
+
 def test_controller_log_counts_from_power_on_and_from_each_reboot(one: Emulator) -> None:
     """The log the driver appends to an error counts 'since powered on': from the daemon's
     start, and again from each reboot (`cleanup(True)`), not from the host's boot."""
@@ -444,7 +451,7 @@ def test_controller_log_counts_from_power_on_and_from_each_reboot(one: Emulator)
     driver.cleanup()  # logged as a lost connection, at the controller's time
     configure()
     first = _log_times(error_log())
-    assert first and 0 <= first[-1] <= time.monotonic() - started
+    assert first and 0 <= first[-1] <= _age_s(one.process.pid), "counted from the daemon's start"
     driver.cleanup()
     driver.configure(ta.Model.wxai_v0, ta.StandardEndEffector.wxai_v0_follower, one.ip, True)
     # The experiment: let the daemon's clock pass 1 s, so one not reset by the reboot shows.
