@@ -10,7 +10,6 @@ import argparse
 import asyncio
 import json
 import math
-import os
 import signal
 import sys
 import threading
@@ -18,13 +17,12 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
-from protocol.lab import LAB_PORT
-
 from .experiments import arm as arm_experiments
-from .experiments import augmented, bryson, latency, sweep
+from .experiments import augmented, bryson, latency, plans, sweep
 from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
-from .experiments.session import Session
+from .experiments.session import Session, SessionError
+from .experiments.target import add_connection_options, format_plan, open_session, plan_header
 from .traces import TraceSink
 
 Runner = Callable[[Session, Callable[..., None], Progress], Awaitable[dict[str, Any]]]
@@ -33,16 +31,7 @@ Runner = Callable[[Session, Callable[..., None], Progress], Awaitable[dict[str, 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m client", description=__doc__)
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--host", default="127.0.0.1", help="the controller's address")
-    common.add_argument("--lab-host", default="127.0.0.1", help="the emulator's lab address")
-    common.add_argument("--lab-port", type=int, default=LAB_PORT)
-    common.add_argument(
-        "--lab-token",
-        default=os.environ.get("INERVE_LAB_TOKEN"),
-        help="token for the emulator's lab (default: $INERVE_LAB_TOKEN)",
-    )
-    common.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
-    common.add_argument("--rate-hz", type=float, default=100.0, help="host loop rate")
+    add_connection_options(common)
     common.add_argument("--json", type=Path, help="write the result here")
     common.add_argument(
         "--rerun",
@@ -154,13 +143,17 @@ def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[st
 
 async def run(args: argparse.Namespace, sink: TraceSink) -> dict[str, Any]:
     units, runner, table = experiment(args)
+    if args.dry_run:
+        result = {**plan_header(args), **plans.plan(args)}
+        print(format_plan(result))
+        sink.close()
+        _write_json(args, result)
+        return result
     progress = Progress(units, sys.stderr.isatty() and not args.no_progress)
     session: Session | None = None
     try:
-        session = await Session.open(
-            args.host, args.lab_host, args.lab_port, args.clock, args.rate_hz, args.lab_token
-        )
-        result = await runner(session, sink.record, progress)
+        session = await open_session(args)
+        result = {**await runner(session, sink.record, progress), **session.header()}
     finally:
         progress.finish()
         if session is not None:
@@ -181,10 +174,14 @@ async def run(args: argparse.Namespace, sink: TraceSink) -> dict[str, Any]:
     if sink.dropped:
         result["rerun_dropped"] = list(sink.dropped)
         print(f"traces: {len(sink.dropped)} of {len(sink.recorded)} runs dropped (no viewer)")
+    _write_json(args, result)
+    return result
+
+
+def _write_json(args: argparse.Namespace, result: dict[str, Any]) -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1) + "\n")
-    return result
 
 
 def hold_until_interrupted() -> None:
@@ -204,6 +201,14 @@ def hold_until_interrupted() -> None:
 def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
+    try:
+        return _main(p, args)
+    except SessionError as exc:  # a target that cannot do what was asked: one line
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     if args.experiment == "arm":  # the coupled arm keeps its own sink (the 3D arm)
         asyncio.run(arm_experiments.run(args))
         return 0

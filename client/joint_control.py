@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,3 +42,30 @@ class JointStateFeedback:
         efforts[self.joint] = u
         external = self.mode == Mode.EXTERNAL_EFFORT
         return RobotInput(tuple(JointInput.effort_command(e, external) for e in efforts))
+
+
+def zero_effort(external: bool = False) -> RobotInput:
+    """Every joint commanded zero effort: what the controller holds after the switch to effort."""
+    return RobotInput(tuple(JointInput.effort_command(0.0, external) for _ in range(NUM_JOINTS)))
+
+
+@dataclass
+class CommandFifo:
+    """The lesson's exercise done host-side: each command is sent `ticks` host ticks late.
+
+    The controller's output enters the queue and the one computed `ticks` ticks earlier leaves
+    it. Until the queue is full (at the start, or right after `ticks` was raised mid-run) the
+    last command sent is sent again: that is what a delayed link does too, where the controller
+    keeps applying the last input it received until the delayed ones arrive.
+    """
+
+    ticks: int = 0
+    last: RobotInput = field(default_factory=zero_effort)
+    """Sent while the queue fills (default: zero effort, the state after the mode switch)."""
+    _queue: deque[RobotInput] = field(default_factory=deque, repr=False)
+
+    def __call__(self, command: RobotInput) -> RobotInput:
+        self._queue.append(command)
+        while len(self._queue) > self.ticks:
+            self.last = self._queue.popleft()
+        return self.last

@@ -14,7 +14,7 @@ import contextlib
 import time
 from collections.abc import AsyncGenerator, Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -23,6 +23,10 @@ from protocol.wire import ErrorState, RobotInput, RobotOutput
 
 from .driver import ArmDriver, ConnectionLost, Reception
 from .lab import LabClient
+
+if TYPE_CHECKING:
+    from .joint_control import CommandFifo
+    from .safety import Guard
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,8 @@ class Trace:
     deadline_misses: int = 0
     stale_ticks: int = 0
     error_state: ErrorState = ErrorState.NONE
+    stopped: str | None = None
+    """Why the safety envelope stopped the run (None: it ran its course)."""
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
@@ -137,6 +143,10 @@ class HostLoop:
     stop_on_error: bool = True
     max_stale_s: float = 0.5
     """No new output for this long: the controller is gone (ConnectionLost, trace attached)."""
+    fifo: CommandFifo | None = None
+    """Host-side command delay: each command leaves `fifo.ticks` host ticks after it was made."""
+    guard: Guard | None = None
+    """The safety envelope, checked on every observation before the controller runs."""
     _stale_run: int = field(default=0, init=False, repr=False)
 
     @property
@@ -216,8 +226,14 @@ class HostLoop:
         else:
             self._stale_run = 0
         obs = _observation(k * self.period_s, newest.output)
+        if self.guard is not None:
+            ref = self.reference(obs.t_s) if self.reference else np.zeros_like(obs.q)
+            reason = self.guard.check(obs.q, obs.qd, ref)
+            if reason is not None:
+                trace.stopped = reason  # no command this tick: the caller holds the arm
+                return None
         cmd = self.controller(obs)
-        self.driver.send(cmd)
+        self.driver.send(cmd if self.fifo is None else self.fifo(cmd))
         self._record(trace, k, obs, cmd, newest.rtt_s, late)
         if obs.error_state != ErrorState.NONE:
             trace.error_state = obs.error_state

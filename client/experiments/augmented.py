@@ -93,6 +93,8 @@ async def run_augmented(
     traces: dict[str, Trace] = {}
     result: dict[str, Any] = {
         "experiment": "augmented",
+        "target": session.target,
+        "delay_at": session.delay_at,
         "clock": session.clock,
         "rate_hz": settings.rate_hz,
         "step_rad": settings.step,
@@ -124,8 +126,9 @@ async def run_augmented(
 def format_table(result: dict[str, Any]) -> str:
     d, ms = result["delay_ticks"], result["delay_ms"]
     lines = [
-        f"augmented vs naive over the socket ({result['clock']} clock, "
-        f"{result['rate_hz']:g} Hz host loop, uplink delay {ms:g} ms = {d} ticks)",
+        f"augmented vs naive on the {result.get('target', 'emulator')} ({result['clock']} clock, "
+        f"delay at {result.get('delay_at', 'link')}, "
+        f"{result['rate_hz']:g} Hz host loop, delay {ms:g} ms = {d} ticks)",
         f"{'controller':>10}  {'delay':>6}  {'gain':<28}  {'rho':>6}  {'settle':>8}  {'peak u':>8}",
     ]
     for name in RUNS:

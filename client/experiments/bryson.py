@@ -69,6 +69,8 @@ async def run_bryson(
     figures = step_figures(trace, settings.step)
     return {
         "experiment": "bryson",
+        "target": session.target,
+        "delay_at": session.delay_at,
         "clock": session.clock,
         "rate_hz": settings.rate_hz,
         "step_rad": settings.step,
@@ -132,7 +134,8 @@ def format_table(result: dict[str, Any]) -> str:
     cp = result["checkpoints"]
     scaled = cp["scaled_QR"]
     lines = [
-        f"Bryson's rule ({result['clock']} clock, {result['rate_hz']:g} Hz host loop): "
+        f"Bryson's rule (on the {result.get('target', 'emulator')}, {result['clock']} clock, "
+        f"{result['rate_hz']:g} Hz host loop): "
         f"tolerances {tol['position_rad']:g} rad, {tol['velocity_rad_s']:g} rad/s, "
         f"{tol['command']:g} rad/s²",
         f"  Q = diag({Q[0][0]:g}, {Q[1][1]:g})   R = {R[0][0]:g} (= 1/{1 / R[0][0]:g})",

@@ -225,6 +225,7 @@ async def run_latency(
             progress(f"polling: {k // per_second} of {settings.seconds:g} s")
 
     if session.clock == "virtual":
+        assert session.lab is not None  # a virtual clock is the emulator's
         probe = await probe_virtual(session.driver, session.lab, settings, ticks, on_tick)
     else:
         probe = await probe_realtime(session.driver, settings, ticks, on_tick)
@@ -235,6 +236,8 @@ async def run_latency(
     lost = max(0, probe.sent - probe.received)
     result: dict[str, Any] = {
         "experiment": "latency",
+        "target": session.target,
+        "delay_at": session.delay_at,
         "clock": session.clock,
         "rate_hz": settings.rate_hz,
         "seconds": settings.seconds,
@@ -273,7 +276,8 @@ def _bar(count: int, most: int) -> str:
 
 def format_table(result: dict[str, Any]) -> str:
     lines = [
-        f"latency over the socket ({result['clock']} clock, {result['rate_hz']:g} Hz polls "
+        f"latency on the {result.get('target', 'emulator')} ({result['clock']} clock, "
+        f"{result['rate_hz']:g} Hz polls "
         f"for {result['seconds']:g} s): {result['sent']} polls, {result['received']} replies, "
         f"loss {result['loss_pct']:.1f} %",
         f"RTT source: {result['rtt_source']}",

@@ -45,9 +45,10 @@ def step_figures(trace: Trace, step: float, joint: int = 0) -> dict[str, float |
 
 
 def diverged(trace: Trace, step: float, joint: int = 0) -> bool:
-    """Unstable: an error state (limits), an error beyond 4× the step, or an error that does
+    """Unstable: an error state (limits), a stop by the safety envelope, an error beyond 4× the
+    step, or an error that does
     not decay over the run's second half (growing, or held up by the effort limit)."""
-    if trace.error_state != ErrorState.NONE:
+    if trace.error_state != ErrorState.NONE or trace.stopped is not None:
         return True
     error = np.abs(trace.arrays()["q"][:, joint] - step)
     if error.max() > DIVERGED_FACTOR * abs(step):

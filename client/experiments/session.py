@@ -1,66 +1,352 @@
-"""A connection to one controller plus, for the emulator, its lab channel."""
+"""One controller for every experiment: an emulator (with its lab) or a real arm (without).
+
+The two targets share one code path; where they differ is said once, here:
+
+* **emulator** — the lab resets the plant (at rest at q = 0), sets its payload and its uplink
+  delay, and, on the virtual clock, steps time in lockstep with the host loop.
+* **hardware** — only the vendor's wire protocol (TCP 50001, UDP 50000) and the realtime
+  clock. A run starts with a move in position mode, at a safe speed, from wherever the arm is
+  (read first) to the start pose; a delay is a host-side FIFO of commands (`CommandFifo`, the
+  lesson's exercise); payload and disturbance ops do not exist (`RefusedOnHardware`).
+
+On either target a delay can be put in the host (`delay_at="host"`) or, on the emulator, in
+its uplink (`"link"`). Every regulated run is watched by the safety envelope
+(`client.safety`); a run it stops ends in a position hold where the arm is, and the session
+ends (`close`, also after Ctrl-C or any exception) in a hold followed by idle.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import asyncio
+import contextlib
+import sys
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from protocol.description import ArmDescription
 from protocol.lab import ImpairmentSpec
-from protocol.wire import ErrorState, Mode
+from protocol.wire import ErrorState, JointInput, Mode, RobotInput
 
+from ..arm.controllers import StateFeedback, VendorPosition
+from ..arm.metrics import ArmRun
+from ..arm.model import InputMode, read_description
+from ..arm.model import N as NJ
+from ..arm.trajectory import Trajectory
 from ..driver import ArmDriver
-from ..joint_control import JointStateFeedback
+from ..joint_control import NUM_JOINTS, CommandFifo, JointStateFeedback, zero_effort
 from ..lab import LabClient
-from ..loop import HostLoop, Trace
+from ..loop import HostLoop, Observation, Trace
+from ..safety import DEFAULT_BAND_RAD, DEFAULT_VELOCITY_FRACTION, Envelope
+
+TARGETS = ("emulator", "hardware", "auto")
+DELAY_AT = ("host", "link")
+LAB_PROBE_S = 0.5
+"""`auto`: how long the lab has to answer before the target is taken to be a real arm."""
+SAFE_SPEED_RAD_S = 0.5
+"""Hardware: the start-pose move's peak joint speed (a quintic peaks at 1.875 × mean speed)."""
+HOLD_S = 0.5
+"""A stop: this long in position mode at the measured pose (then idle, at the session's end)."""
+APPROACH_TRIES = 3
+APPROACH_STEP_RAD = 0.03
+"""Largest target step per command in the approach (3 rad/s at 100 Hz; the quintic's peak
+is 1.9 rad/s for the shoulder's 1 rad in 1 s)."""
 
 
-async def connect(
-    host: str, lab_host: str, lab_port: int, clock: str, lab_token: str | None = None
-) -> tuple[ArmDriver, LabClient]:
-    """The emulator's lab (its clock checked against `clock`) and a driver to its controller."""
-    lab = await LabClient(lab_host, lab_port, token=lab_token).connect()
-    status = await lab.status()
-    if status["clock"] != clock:
+class SessionError(RuntimeError):
+    """The session cannot be opened as asked (target, clock, delay placement)."""
+
+
+class RefusedOnHardware(SessionError):
+    """The experiment needs an emulator-only op (reset, payload, disturbance, link delay)."""
+
+
+async def probe_lab(
+    host: str, port: int, token: str | None, timeout_s: float = LAB_PROBE_S
+) -> LabClient | None:
+    """The emulator's lab if it answers a status request within `timeout_s`, else None."""
+    lab = LabClient(host, port, token=token)
+    try:
+        await asyncio.wait_for(lab.connect(), timeout_s)
+        await asyncio.wait_for(lab.status(), timeout_s)
+    except (OSError, TimeoutError, RuntimeError):
         await lab.close()
-        raise SystemExit(
-            f"the emulator runs the {status['clock']} clock; pass --clock {status['clock']}"
-        )
-    driver = ArmDriver(host)
-    await driver.connect(clear_error=True)
-    return driver, lab
+        return None
+    return lab
+
+
+def seconds_for(distance_rad: float, speed_rad_s: float, at_least_s: float) -> float:
+    """A quintic's duration so that its peak speed (1.875 × distance / T) stays at `speed`."""
+    return max(at_least_s, 1.875 * distance_rad / speed_rad_s)
+
+
+@dataclass
+class PositionHold:
+    """Every joint in position mode at `q` (the stop: the drives brake the arm to a pose)."""
+
+    q: np.ndarray
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, obs: Observation) -> RobotInput:
+        return RobotInput(tuple(JointInput.position_command(float(x)) for x in self.q))
 
 
 @dataclass
 class Session:
     driver: ArmDriver
-    lab: LabClient
+    lab: LabClient | None
     clock: str = "virtual"
     rate_hz: float = 100.0
+    description: ArmDescription | None = None
+    target: str = "emulator"
+    delay_at: str = "link"
+    band_rad: float = DEFAULT_BAND_RAD
+    velocity_fraction: float = DEFAULT_VELOCITY_FRACTION
+    envelope_on: bool = True
+    start_pose: np.ndarray = field(default_factory=lambda: np.zeros(NUM_JOINTS))
+    """Hardware: where each lesson run starts (the emulator's reset pose, q = 0)."""
+    safe_speed_rad_s: float | None = None
+    """Peak speed of the approach to a start pose (None: the approach's own duration)."""
+    stops: list[str] = field(default_factory=list)
+    """Every reason the envelope gave, in order (the JSON reports them)."""
+    _host_delay_ticks: int = field(default=0, init=False, repr=False)
+    _fifo: CommandFifo | None = field(default=None, init=False, repr=False)
 
     @classmethod
     async def open(
         cls,
         host: str,
-        lab_host: str,
-        lab_port: int,
-        clock: str,
+        lab_host: str = "127.0.0.1",
+        lab_port: int = 0,
+        clock: str | None = None,
         rate_hz: float = 100.0,
         lab_token: str | None = None,
+        *,
+        target: str = "emulator",
+        delay_at: str | None = None,
+        band_rad: float = DEFAULT_BAND_RAD,
+        velocity_fraction: float = DEFAULT_VELOCITY_FRACTION,
+        envelope: bool = True,
     ) -> Session:
-        driver, lab = await connect(host, lab_host, lab_port, clock, lab_token)
-        return cls(driver, lab, clock, rate_hz)
+        """Connect; `target` "auto" picks the emulator if its lab answers, else hardware."""
+        if target not in TARGETS:
+            raise SessionError(f"unknown target {target!r} (one of {', '.join(TARGETS)})")
+        lab: LabClient | None = None
+        if target != "hardware":
+            lab = await probe_lab(lab_host, lab_port, lab_token)
+            if lab is None and target == "emulator":
+                raise SessionError(
+                    f"no emulator lab at {lab_host}:{lab_port}; "
+                    "pass --target hardware to drive a real arm"
+                )
+        chosen = "emulator" if lab is not None else "hardware"
+        try:
+            clock = await _clock(lab, clock)
+            delay_at = _delay_at(chosen, delay_at)
+            driver = ArmDriver(host)
+            await driver.connect(clear_error=True)
+        except BaseException:
+            if lab is not None:
+                await lab.close()
+            raise
+        session = cls(
+            driver,
+            lab,
+            clock,
+            rate_hz,
+            target=chosen,
+            delay_at=delay_at,
+            band_rad=band_rad,
+            velocity_fraction=velocity_fraction,
+            envelope_on=envelope,
+            safe_speed_rad_s=SAFE_SPEED_RAD_S if chosen == "hardware" else None,
+        )
+        session.description = await read_description(driver)
+        return session
+
+    @property
+    def virtual(self) -> bool:
+        return self.clock == "virtual"
+
+    @property
+    def hardware(self) -> bool:
+        return self.target == "hardware"
+
+    def refuse_on_hardware(self, what: str) -> None:
+        if self.hardware:
+            raise RefusedOnHardware(f"{what} needs the emulator's lab; a real arm has none")
+
+    def envelope(self, joints: Sequence[int] = (0,), widen_rad: float = 0.0) -> Envelope:
+        """The envelope of a run on `joints`; `widen_rad`: a reference that steps by that much
+        (the band is about the reference, so a deliberate step must not trip it)."""
+        limits = () if self.description is None else self.description.joint_limits
+        return Envelope(
+            self.band_rad + widen_rad,
+            self.velocity_fraction,
+            tuple(limits),
+            tuple(joints),
+            self.envelope_on,
+        )
+
+    def header(self) -> dict[str, Any]:
+        """What every experiment's JSON carries about where it ran."""
+        return {
+            "target": self.target,
+            "delay_at": self.delay_at,
+            "clock": self.clock,
+            "envelope": self.envelope().as_dict(),
+            "envelope_stops": list(self.stops),
+        }
 
     async def close(self) -> None:
-        await self.driver.close()
-        await self.lab.close()
+        """The arm held where it is, then idle; both connections closed (errors or not)."""
+        try:
+            with contextlib.suppress(Exception):
+                await self.stop(idle=True)
+        finally:
+            await self.driver.close()
+            if self.lab is not None:
+                await self.lab.close()
+
+    # --- the start of a run --------------------------------------------------------------
+
+    def delay_ticks(self, delay_ms: float) -> int:
+        return round(delay_ms * self.rate_hz / 1e3)
+
+    async def set_delay(self, delay_ms: float) -> None:
+        """The command delay from the next tick on: the FIFO (host) or the uplink (link)."""
+        if self.delay_at == "host":
+            self._host_delay_ticks = self.delay_ticks(delay_ms)
+            if self._fifo is not None:
+                self._fifo.ticks = self._host_delay_ticks
+        else:
+            assert self.lab is not None
+            await self.lab.set_impairment(ImpairmentSpec(delay_ms=delay_ms), "uplink")
+
+    async def reset(self, payload_kg: float | None = None, uplink_delay_ms: float = 0.0) -> None:
+        """The emulator: the arm at rest (lab reset), its payload set. Hardware: nothing to
+        reset (a payload cannot be set: it is refused). Either: the delay set, errors cleared."""
+        await self.set_delay(uplink_delay_ms)
+        if self.lab is not None:
+            await self.lab.reset()
+            if payload_kg is not None:
+                await self.lab.payload(payload_kg)
+        elif payload_kg is not None:
+            self.refuse_on_hardware("setting the plant's payload")
+        await self.driver.clear_error()
 
     async def fresh_start(self, uplink_delay_ms: float = 0.0) -> None:
-        """The arm back at rest, the uplink delay set, every joint in effort mode."""
-        await self.lab.set_impairment(ImpairmentSpec(delay_ms=uplink_delay_ms), "uplink")
-        await self.lab.reset()
+        """The lesson's start: at rest at the start pose, the delay set, every joint in effort."""
+        await self.reset(uplink_delay_ms=uplink_delay_ms)
+        if self.hardware:
+            await self.approach(self.start_pose[:NJ], gripper_m=float(self.start_pose[NJ]))
+        await self.driver.set_modes((Mode.EFFORT,) * NUM_JOINTS)
+
+    async def measured(self) -> np.ndarray:
+        """Every joint's position now: the lab's plant state, or the controller's own output."""
+        if self.lab is not None:
+            status = await self.lab.status(arm=0)
+            return np.array(status["arms"][0]["positions"], dtype=float)
+        self.driver.drain()
+        self.driver.poll()
+        reception = await self.driver.wait_output()
+        return np.array([j.position for j in reception.output.joints])
+
+    async def approach(
+        self,
+        q_target: ArrayLike,
+        approach_s: float = 1.0,
+        hold_s: float = 0.3,
+        gripper_m: float = 0.0,
+    ) -> Trace:
+        """The vendor's position mode carries the arm from where it is to q_target on a
+        quintic (at most `safe_speed_rad_s` if set), then holds.
+
+        On a busy realtime host the approach can still trip a limit (a stall mid-move); on the
+        emulator it is then retried from a fresh start, up to `APPROACH_TRIES` times."""
+        target = np.asarray(q_target, dtype=float)
+        for attempt in range(APPROACH_TRIES):
+            await self.driver.set_modes((Mode.POSITION,) * NUM_JOINTS)
+            q0 = (await self.measured())[:NJ]
+            seconds = approach_s
+            if self.safe_speed_rad_s is not None:
+                distance = float(np.abs(target - q0).max())
+                seconds = seconds_for(distance, self.safe_speed_rad_s, approach_s)
+            move = Trajectory.quintic(q0, target, seconds)
+            controller = VendorPosition(
+                move,
+                gripper_m=gripper_m,
+                reference_lead_s=0.5 / self.rate_hz,
+                max_step_rad=APPROACH_STEP_RAD,
+            )
+            trace = await self._arm_loop(controller, round((seconds + hold_s) * self.rate_hz))
+            if trace.error_state == ErrorState.NONE:
+                return trace
+            log = await self.driver.get_log()
+            if self.lab is None:
+                raise SessionError(f"the move to the start pose failed: {log.strip()}")
+            print(
+                f"approach {attempt + 1}/{APPROACH_TRIES} failed ({log.strip()}); retrying",
+                file=sys.stderr,
+            )
+            await self.lab.reset()
+            await self.driver.clear_error()
+        raise SessionError(f"the approach to {target.tolist()} failed repeatedly")
+
+    # --- stops ------------------------------------------------------------------------------
+
+    async def stop(self, idle: bool = False, seconds: float = HOLD_S) -> Trace:
+        """Position mode at the measured pose for `seconds` (the drives brake the arm), then,
+        with `idle`, every joint idle."""
         await self.driver.clear_error()
-        await self.driver.set_modes((Mode.EFFORT,) * 7)
+        q = await self.measured()
+        await self.driver.set_modes((Mode.POSITION,) * NUM_JOINTS)
+        trace = await self._hostloop(PositionHold(q), round(seconds * self.rate_hz), None)
+        if idle:
+            await self.driver.set_modes((Mode.IDLE,) * NUM_JOINTS)
+        return trace
+
+    async def _after(self, trace: Trace) -> None:
+        if trace.stopped is not None:
+            self.stops.append(trace.stopped)
+            await self.stop()
+        if trace.error_state != ErrorState.NONE:
+            await self.driver.clear_error()
+
+    # --- runs -------------------------------------------------------------------------------
+
+    def _fifo_for(self, fill: RobotInput) -> CommandFifo | None:
+        if self.delay_at != "host":
+            self._fifo = None
+        else:
+            self._fifo = CommandFifo(self._host_delay_ticks, fill)
+        return self._fifo
+
+    async def _hostloop(
+        self,
+        controller: Any,
+        steps: int,
+        reference: Callable[[float], np.ndarray] | None,
+        joints: Sequence[int] = (),
+        fifo: CommandFifo | None = None,
+        widen_rad: float = 0.0,
+    ) -> Trace:
+        guard = self.envelope(joints, widen_rad).guard(self.rate_hz) if joints else None
+        loop = HostLoop(
+            self.driver,
+            controller,
+            self.rate_hz,
+            lab=self.lab if self.virtual else None,
+            reference=reference,
+            fifo=fifo,
+            guard=guard,
+        )
+        return await loop.run(steps)
 
     async def step_response(
         self,
@@ -70,16 +356,119 @@ class Session:
         delay_ticks: int = 0,
         uplink_delay_ms: float = 0.0,
     ) -> Trace:
+        """The lesson's step on joint 0 from the start pose, u = −K(x − x_ref), the command
+        delayed by `uplink_delay_ms` (link or host). `delay_ticks`: an augmented gain's."""
         await self.fresh_start(uplink_delay_ms)
+        joint = 0
+        reference = float(self.start_pose[joint]) + step
         controller = JointStateFeedback(
-            np.asarray(K, dtype=float), reference=step, delay_ticks=delay_ticks
+            np.asarray(K, dtype=float), reference=reference, delay_ticks=delay_ticks
         )
-        lab = self.lab if self.clock == "virtual" else None
-        target = np.zeros(7)
-        target[controller.joint] = step  # the other joints are not regulated (zero effort)
-        trace = await HostLoop(
-            self.driver, controller, self.rate_hz, lab=lab, reference=lambda t: target
-        ).run(steps)
-        if trace.error_state != ErrorState.NONE:
-            await self.driver.clear_error()
+        target = np.array(self.start_pose, dtype=float)
+        target[joint] = reference  # the other joints are not regulated (zero effort)
+        trace = await self._hostloop(
+            controller, steps, lambda t: target, (joint,), self._fifo_for(zero_effort())
+        )
+        await self._after(trace)
         return trace
+
+    async def _arm_loop(
+        self, controller: Any, steps: int, guarded: bool = False, widen_rad: float = 0.0
+    ) -> Trace:
+        def reference(t: float) -> np.ndarray:
+            q, _, _ = controller.reference(t + controller.time_offset_s)
+            return np.concatenate([q, [controller.gripper_m]])
+
+        fifo = self._fifo if guarded else None
+        joints = tuple(range(NJ)) if guarded else ()
+        return await self._hostloop(controller, steps, reference, joints, fifo, widen_rad)
+
+    async def run(
+        self,
+        name: str,
+        controller: StateFeedback | VendorPosition,
+        segments: Sequence[tuple[float, Callable[[], Awaitable[None]] | None]],
+        mode: InputMode | None,
+        widen_rad: float = 0.0,
+    ) -> ArmRun:
+        """Run `controller` over consecutive segments (duration, hook before it) on one clock.
+
+        `mode` None keeps the arm in position mode (the vendor loop); otherwise the six arm
+        joints switch to effort or external_effort, the gripper stays held in position mode.
+        `widen_rad`: the reference's own steps, added to the envelope's band.
+        """
+        first: RobotInput | None = None
+        if mode is not None:
+            arm_mode = Mode.EFFORT if mode == "effort" else Mode.EXTERNAL_EFFORT
+            await self.driver.set_modes((arm_mode,) * NJ + (Mode.POSITION,))
+            if isinstance(controller, StateFeedback):
+                first = controller.first_command()
+                self.driver.send(first)
+        self._fifo_for(first if first is not None else zero_effort())
+        joined = Trace(self.rate_hz)
+        elapsed = 0.0
+        for duration, hook in segments:
+            if hook is not None:
+                await hook()
+            controller.time_offset_s = elapsed
+            steps = round(duration * self.rate_hz)
+            trace = await self._arm_loop(controller, steps, True, widen_rad)
+            _append(joined, trace, elapsed)
+            elapsed += steps / self.rate_hz
+            if trace.error_state != ErrorState.NONE or trace.stopped is not None:
+                joined.error_state, joined.stopped = trace.error_state, trace.stopped
+                break
+        await self._after(joined)
+        return _arm_run(name, joined, controller)
+
+
+async def _clock(lab: LabClient | None, clock: str | None) -> str:
+    """The clock to run on: the emulator's own (checked against `clock`), or realtime."""
+    if lab is None:
+        if clock == "virtual":
+            raise SessionError("a real arm has no virtual clock; use --clock realtime")
+        return "realtime"
+    status = await lab.status()
+    if clock is not None and status["clock"] != clock:
+        raise SessionError(
+            f"the emulator runs the {status['clock']} clock; pass --clock {status['clock']}"
+        )
+    return str(status["clock"])
+
+
+def _delay_at(target: str, delay_at: str | None) -> str:
+    if delay_at is None:
+        return "host" if target == "hardware" else "link"
+    if delay_at not in DELAY_AT:
+        raise SessionError(f"unknown delay placement {delay_at!r} (host or link)")
+    if target == "hardware" and delay_at == "link":
+        raise RefusedOnHardware("--delay-at link needs the emulator's uplink; use --delay-at host")
+    return delay_at
+
+
+def _append(joined: Trace, trace: Trace, offset: float) -> None:
+    joined.t.extend(t + offset for t in trace.t)
+    for key in ("q", "qd", "reference", "command", "rtt_ms", "lateness_ms"):
+        getattr(joined, key).extend(getattr(trace, key))
+    joined.deadline_misses += trace.deadline_misses
+    joined.stale_ticks += trace.stale_ticks
+
+
+def _arm_run(name: str, trace: Trace, controller: StateFeedback | VendorPosition) -> ArmRun:
+    record = controller.record
+    n = min(len(trace), len(record.t))
+    if n == 0:
+        raise RuntimeError(f"{name}: the run produced no samples ({trace.error_state.name})")
+    a = trace.arrays()
+    return ArmRun(
+        name=name,
+        t=np.array(record.t[:n]),
+        q=a["q"][:n, :NJ],
+        qd=a["qd"][:n, :NJ],
+        q_ref=np.array(record.q_ref[:n]),
+        effort=np.array(record.effort[:n]),
+        command=np.array(record.command[:n]),
+        disturbance=np.array(record.disturbance[:n]),
+        error_state=trace.error_state,
+        trace=trace,
+    )

@@ -79,7 +79,7 @@ async def run_sweep(
         delay_ms = settings.delay_step_ms
         while delay_ms <= settings.max_delay_ms:
             if progress:
-                progress(f"R = {r:g}: uplink delay {delay_ms:.0f} ms")
+                progress(f"R = {r:g}: delay {delay_ms:.0f} ms ({session.delay_at})")
             steps = round(settings.delay_seconds * settings.rate_hz)
             trace = await session.step_response(K, settings.step, steps, uplink_delay_ms=delay_ms)
             timing = _timing(trace, timing)
@@ -105,6 +105,8 @@ async def run_sweep(
         )
     return {
         "experiment": "sweep",
+        "target": session.target,
+        "delay_at": session.delay_at,
         "clock": session.clock,
         "rate_hz": settings.rate_hz,
         "step_rad": settings.step,
@@ -130,7 +132,8 @@ def format_table(result: dict[str, Any]) -> str:
         f"{'crit. delay':>11}  {'analytic':>8}"
     )
     lines = [
-        f"sweep over the socket ({result['clock']} clock, {result['rate_hz']:g} Hz host loop)",
+        f"sweep on the {result.get('target', 'emulator')} ({result['clock']} clock, "
+        f"{result['rate_hz']:g} Hz host loop, delay at {result.get('delay_at', 'link')})",
         head,
     ]
     for row in result["rows"]:

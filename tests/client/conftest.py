@@ -8,20 +8,20 @@ from typing import Any
 
 import pytest
 
-from client.experiments.arm import ArmLab
+from client.experiments.session import Session
 
 
 @pytest.fixture
-def wxai_lab(emulator: Callable[..., Any]) -> Callable[[], AbstractAsyncContextManager[ArmLab]]:
-    """`async with wxai_lab() as lab`: an `ArmLab` on a fresh wxai emulator (0.2 kg payload,
+def wxai_lab(emulator: Callable[..., Any]) -> Callable[[], AbstractAsyncContextManager[Session]]:
+    """`async with wxai_lab() as lab`: a `Session` on a fresh wxai emulator (0.2 kg payload,
     virtual clock), closed with it."""
 
     @asynccontextmanager
-    async def open_lab() -> AsyncIterator[ArmLab]:
+    async def open_lab() -> AsyncIterator[Session]:
         flags = ("--plant", "wxai", "--clock", "virtual", "--payload-kg", "0.2")
         async with emulator(*flags) as daemon:
             lab_host, lab_port = daemon.lab_address
-            lab = await ArmLab.open(daemon.arms[0].ip, lab_host, lab_port, "virtual")
+            lab = await Session.open(daemon.arms[0].ip, lab_host, lab_port, "virtual")
             try:
                 yield lab
             finally:

@@ -8,9 +8,10 @@ from contextlib import AbstractAsyncContextManager
 import numpy as np
 import pytest
 
-from client.experiments.arm import ArmLab, ArmSettings, Context, format_table, run_payload
+from client.experiments.arm import ArmSettings, Context, format_table, run_payload
+from client.experiments.session import Session
 
-WxaiLab = Callable[[], AbstractAsyncContextManager[ArmLab]]
+WxaiLab = Callable[[], AbstractAsyncContextManager[Session]]
 """The conftest fixture: `async with wxai_lab() as lab`."""
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from contextlib import AbstractAsyncContextManager
 
-from client.experiments.arm import ArmLab, ArmSettings, Context, format_table, run_track
+from client.experiments.arm import ArmSettings, Context, format_table, run_track
+from client.experiments.session import Session
 
-WxaiLab = Callable[[], AbstractAsyncContextManager[ArmLab]]
+WxaiLab = Callable[[], AbstractAsyncContextManager[Session]]
 """The conftest fixture: `async with wxai_lab() as lab`."""
 
 

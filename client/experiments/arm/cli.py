@@ -1,0 +1,214 @@
+"""The arm experiments' command line: `python -m client arm <hover|track|payload|delay>`."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from ...arm.design import Tolerances
+from ...arm.viz import ArmTraceSink
+from ..session import RefusedOnHardware
+from ..target import add_connection_options, format_plan, open_session, plan_header
+from .common import DEFAULT_Q_GOAL, DEFAULT_Q_STAR, ArmSettings, Context
+from .delay import format_delay, run_delay
+from .hover import format_hover, run_hover
+from .payload import format_payload, run_payload
+from .track import format_track, run_track
+
+EXPERIMENTS: dict[str, Callable[[Context], Awaitable[dict[str, Any]]]] = {
+    "hover": run_hover,
+    "track": run_track,
+    "payload": run_payload,
+    "delay": run_delay,
+}
+HARDWARE_CAPABLE = ("track", "delay")
+NEEDS_LAB = {
+    "hover": "pushes the arm with the emulator's disturbance op",
+    "payload": "changes the plant's payload with the emulator's payload op",
+}
+
+
+def plan(experiment: str, settings: ArmSettings) -> dict[str, Any]:
+    """What a run would do: the poses, the controllers, the durations (no model built)."""
+    out: dict[str, Any] = {
+        **settings.as_dict(),
+        "start_pose": list(settings.q_star),
+        "approach_s": settings.approach_s,
+        "hardware_capable": experiment in HARDWARE_CAPABLE,
+    }
+    if experiment in ("track", "delay"):
+        out["q_goal"] = list(settings.q_goal)
+        out["move_s"] = settings.move_s
+        out["run_s"] = settings.track_lead_s + settings.move_s + settings.track_tail_s
+    if experiment == "delay":
+        out["delays_ms"] = list(
+            range(int(settings.delay_step_ms), int(settings.max_delay_ms) + 1,
+                  int(settings.delay_step_ms))
+        )  # fmt: skip
+        out["controllers"] = list(settings.delay_controllers)
+    if experiment == "hover":
+        out["disturbance_nm"] = settings.disturbance_nm
+        out["run_s"] = settings.hover_s
+    if experiment == "payload":
+        out["payload_after_kg"] = settings.payload_after_kg
+        out["controllers"] = list(settings.payload_controllers)
+    return out
+
+
+def format_table(result: dict[str, Any]) -> str:
+    kind = result["experiment"].split()[-1]
+    return {
+        "hover": format_hover,
+        "track": format_track,
+        "payload": format_payload,
+        "delay": format_delay,
+    }[kind](result)
+
+
+def common_parser() -> argparse.ArgumentParser:
+    """The options every client experiment takes (as `python -m client` defines them)."""
+    common = argparse.ArgumentParser(add_help=False)
+    add_connection_options(common)
+    common.add_argument("--json", type=Path, help="write the result here")
+    common.add_argument("--rerun", help="save:PATH.rrd | serve | connect[:URL]")
+    return common
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.replace(",", " ").split())
+
+
+def arm_options() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(add_help=False)
+    g = p.add_argument_group("arm")
+    g.add_argument("--mode", choices=("effort", "external_effort"), default="effort")
+    g.add_argument("--payload-kg", type=float, default=0.2, help="the payload the client is told")
+    g.add_argument(
+        "--plant-payload-kg", type=float, help="the payload the lab sets (default: as told)"
+    )
+    g.add_argument("--q-star", type=_floats, default=DEFAULT_Q_STAR, help="hover pose, 6 rad")
+    g.add_argument("--q-tol", type=float, default=0.05, help="Bryson position tolerance (rad)")
+    g.add_argument("--v-tol", type=float, default=1.0, help="Bryson velocity tolerance (rad/s)")
+    g.add_argument(
+        "--a-tol", type=float, default=8.0, help="Bryson acceleration budget (rad/s², × M_jj)"
+    )
+    return p
+
+
+def _add_subcommands(sub: Any, shared: Sequence[argparse.ArgumentParser]) -> None:
+    sub.add_parser("hover", parents=shared, help="hold q* against a 1 N·m shoulder step")
+    track = sub.add_parser("track", parents=shared, help="follow a quintic joint move")
+    track.add_argument("--q-goal", type=_floats, default=DEFAULT_Q_GOAL)
+    track.add_argument("--move-s", type=float, default=2.0)
+    payload = sub.add_parser("payload", parents=shared, help="payload 0.2 → 0.5 kg mid-run")
+    payload.add_argument("--payload-after-kg", type=float, default=0.5)
+    delay = sub.add_parser("delay", parents=shared, help="critical delay per controller")
+    delay.add_argument("--max-delay-ms", type=float, default=60.0)
+    delay.add_argument("--delay-step-ms", type=float, default=10.0)
+    delay.add_argument("--motion", dest="delay_motion", choices=("track", "hover"), default="track")
+    delay.add_argument("--q-goal", type=_floats, default=DEFAULT_Q_GOAL)
+    delay.add_argument("--move-s", type=float, default=2.0)
+
+
+DESCRIPTION = "The coupled arm over the socket: hover, track, payload, delay."
+
+
+def add_parser(
+    subparsers: Any, parents: Sequence[argparse.ArgumentParser] = ()
+) -> argparse.ArgumentParser:
+    """`arm <hover|track|payload|delay>` under `python -m client`'s sub-parsers; `parents` are
+    its common options (--host, --lab-host, --lab-port, --clock, --rate-hz, --json, --rerun).
+    The chosen sub-command lands in `args.arm_experiment`; `run(args)` does the rest."""
+    arm = subparsers.add_parser("arm", help=DESCRIPTION, description=DESCRIPTION)
+    sub = arm.add_subparsers(dest="arm_experiment", required=True)
+    _add_subcommands(sub, [*parents, arm_options()])
+    return arm
+
+
+def settings_from(args: argparse.Namespace) -> ArmSettings:
+    s = ArmSettings(
+        rate_hz=args.rate_hz,
+        q_star=tuple(args.q_star),
+        payload_kg=args.payload_kg,
+        plant_payload_kg=args.plant_payload_kg,
+        mode=args.mode,
+        tolerances=Tolerances.of(args.q_tol, args.v_tol, args.a_tol),
+    )
+    extra: dict[str, Any] = {}
+    keys = ("q_goal", "move_s", "payload_after_kg", "max_delay_ms", "delay_step_ms", "delay_motion")
+    for key in keys:
+        if getattr(args, key, None) is not None:
+            value = getattr(args, key)
+            extra[key] = tuple(value) if isinstance(value, tuple | list) else value
+    return replace(s, **extra)
+
+
+def _progress(enabled: bool) -> Callable[[str], None]:
+    def show(message: str) -> None:
+        if enabled:
+            print(f"\r\033[K… {message}", end="", file=sys.stderr, flush=True)
+
+    return show
+
+
+async def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Run one arm experiment as the command line asked; print its table; return the result."""
+    experiment = args.arm_experiment
+    settings = settings_from(args)
+    if args.dry_run:
+        result = {
+            **plan_header(args),
+            "experiment": f"arm {experiment}",
+            **plan(experiment, settings),
+        }
+        print(format_plan(result))
+        return result
+    if experiment not in HARDWARE_CAPABLE and args.target == "hardware":
+        raise RefusedOnHardware(f"arm {experiment} {NEEDS_LAB[experiment]}; a real arm has none")
+    session = await open_session(args)
+    assert session.description is not None
+    sink = ArmTraceSink(args.rerun, f"arm-{experiment}", session.description)
+    progress = _progress(sys.stderr.isatty() and args.json is None)
+    try:
+        if session.hardware and args.plant_payload_kg is not None:
+            raise RefusedOnHardware("--plant-payload-kg needs the emulator's payload op")
+        ctx = Context(session, settings, sink, progress)
+        result = await EXPERIMENTS[experiment](ctx)
+        progress("")
+        table = format_table(result)
+        print(table)
+        sink.log_text(f"arm {experiment}", table)
+    finally:
+        await session.close()
+        written = sink.close()
+    if written:
+        result["rerun"] = written
+        print(f"traces: {written}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+def parser() -> argparse.ArgumentParser:
+    """Standalone: `python -m client.experiments.arm <hover|track|payload|delay> …`."""
+    p = argparse.ArgumentParser(prog="python -m client.experiments.arm", description=DESCRIPTION)
+    sub = p.add_subparsers(dest="arm_experiment", required=True)
+    _add_subcommands(sub, [common_parser(), arm_options()])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    asyncio.run(run(args))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
