@@ -14,7 +14,8 @@ idles it at the end) when any of these holds:
   divergence (a gain far too high doubles its error every tick) leaves no room for peaks to be
   counted; this is the look-ahead that stops it with the band still unbroken.
 * **too fast** — |q̇| above a fraction (default 50 %) of the joint's velocity limit as the
-  controller reports it (`joint_limits`), or a position outside the controller's own limits.
+  controller reports it (`joint_limits`), or a position outside the controller's own limits
+  (with their tolerance), on any joint.
 
 The check is pure (no I/O): `HostLoop` calls it before each command, and a trip ends the run
 with `Trace.stopped` set to the reason.
@@ -122,8 +123,12 @@ class Guard:
                     f"joint {j} at {qd[j]:+.2f} rad/s, past {env.velocity_fraction:.0%} of its "
                     f"{lim.velocity_max:.2f} rad/s limit"
                 )
-            if not lim.position_min <= q[j] <= lim.position_max:
-                return f"joint {j} at {q[j]:+.3f} rad, outside its position limits"
+            tol = lim.position_tolerance  # the controller's own allowance past each limit
+            if not lim.position_min - tol <= q[j] <= lim.position_max + tol:
+                return (
+                    f"joint {j} at {q[j]:+.3f}, outside its limits "
+                    f"[{lim.position_min:.3f}, {lim.position_max:.3f}] ± {tol:g}"
+                )
         for j in env.joints:
             e = float(q[j] - reference[j])
             ahead = abs(e) + BRAKE_TICKS * self.period_s * abs(float(qd[j]))

@@ -22,6 +22,7 @@ from ...arm.metrics import ArmRun
 from ...arm.model import InputMode
 from ...arm.model import N as NJ
 from ...arm.trajectory import Hold
+from ...control import critical_delay_ticks
 from ._tables import title
 from .common import DELAY_KICK_S, DELAY_SETTLE_S, DIVERGED_RAD, MOVING_RAD_S, Context, feedback
 
@@ -147,8 +148,6 @@ def frozen_critical_delay_ms(
     discrete: Sequence[tuple[np.ndarray, np.ndarray]], K: np.ndarray, dt: float, stride: int = 10
 ) -> float | None:
     """The smallest critical delay of (A_k, B_k, K) over the frozen-time loops of a move."""
-    from ..control import critical_delay_ticks
-
     worst: float | None = None
     for a, b in discrete[::stride]:
         ticks = critical_delay_ticks(a, b, K, 100)

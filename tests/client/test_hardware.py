@@ -1,0 +1,225 @@
+"""The client on `--target hardware` against an emulator with its lab switched off (`--no-lab`:
+only TCP 50001 and UDP 50000, as on a real arm), realtime.
+
+A sentinel listens where the lab would be and counts connections: a hardware run must make
+none. The lesson's sweep must come out as in the lesson with the delay injected host-side.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import select
+import subprocess
+import sys
+import time
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from client.__main__ import main as client_main
+from protocol.ports import free_port
+from tests.client.test_sweep import LESSON
+from tests.conftest import fresh_loopback
+
+START_TIMEOUT_S = 20.0
+SETTLE_TOL_S = 0.015
+"""One host tick (10 ms), plus the lesson's own rounding to 0.01 s."""
+DELAY_STEP_MS = 10
+
+
+@asynccontextmanager
+async def lab_less(plant: str) -> AsyncIterator[str]:
+    """`python -m emulator --no-lab --plant PLANT` (realtime) on a fresh loopback address."""
+    ip = fresh_loopback()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "emulator", "--no-lab", "--plant", plant, "--arm-ip", ip],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        cwd=Path(__file__).resolve().parents[2],
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + START_TIMEOUT_S
+        seen = b""
+        while b'"event": "start"' not in seen:  # the daemon's own "serving" record
+            remaining = deadline - time.monotonic()
+            ready, _, _ = select.select([proc.stdout], [], [], max(0.0, remaining))
+            line = proc.stdout.readline() if ready else b""
+            if not line:
+                raise RuntimeError(f"the emulator did not start: {seen.decode()[-500:]}")
+            seen += line
+        assert b"lab off" in seen
+        yield ip
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
+@asynccontextmanager
+async def sentinel() -> AsyncIterator[tuple[int, list[int]]]:
+    """A TCP listener where a lab could be: (port, connections seen)."""
+    seen: list[int] = []
+
+    async def accept(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        seen.append(1)
+        writer.close()
+
+    port = free_port()
+    server = await asyncio.start_server(accept, "127.0.0.1", port)
+    try:
+        yield port, seen
+    finally:
+        server.close()
+        await server.wait_closed()
+
+
+async def cli(*argv: str) -> int:
+    return await asyncio.to_thread(client_main, list(argv))
+
+
+def hardware(ip: str, lab_port: int) -> list[str]:
+    return ["--target", "hardware", "--host", ip, "--lab-port", str(lab_port), "--no-progress"]
+
+
+async def test_the_lesson_experiments_run_on_hardware_without_a_lab_op(tmp_path: Path) -> None:
+    async with lab_less("double-integrator") as ip, sentinel() as (port, seen):
+        for name, extra in (
+            ("latency", ["--seconds", "1"]),
+            ("bryson", []),
+            ("augmented", ["--delay-ms", "80"]),
+        ):
+            out = tmp_path / f"{name}.json"
+            assert await cli(name, *hardware(ip, port), *extra, "--json", str(out)) == 0
+            result = json.loads(out.read_text())
+            assert (result["target"], result["delay_at"], result["clock"]) == (
+                "hardware",
+                "host",
+                "realtime",
+            )
+    assert seen == []  # not one connection to where a lab would be
+    latency = json.loads((tmp_path / "latency.json").read_text())
+    assert latency["received"] > 0
+    bryson = json.loads((tmp_path / "bryson.json").read_text())
+    assert abs(bryson["step"]["settle_s"] - 0.52) <= SETTLE_TOL_S
+    assert round(bryson["step"]["peak_u"], 1) == 7.3
+    augmented = json.loads((tmp_path / "augmented.json").read_text())
+    assert augmented["naive"]["diverged"]  # the host FIFO's 80 ms, past the gain's 60 ms
+    assert not augmented["augmented"]["diverged"]
+    assert augmented["envelope_stops"]  # ... and the envelope stopped the naive loop
+
+
+async def test_auto_picks_hardware_when_no_lab_answers(
+    tmp_path: Path, emulator: Callable[..., Any]
+) -> None:
+    out = tmp_path / "latency.json"
+    async with lab_less("double-integrator") as ip:
+        closed = free_port()  # nothing listens: the lab probe is refused at once
+        argv = ["latency", "--seconds", "0.5", "--host", ip, "--lab-port", str(closed)]
+        assert await cli(*argv, "--target", "auto", "--json", str(out)) == 0
+    assert json.loads(out.read_text())["target"] == "hardware"
+    async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
+        lab_host, lab_port = daemon.lab_address
+        argv = ["latency", "--seconds", "0.5", "--host", daemon.arms[0].ip]
+        argv += ["--lab-host", lab_host, "--lab-port", str(lab_port), "--target", "auto"]
+        assert await cli(*argv, "--json", str(out)) == 0
+    result = json.loads(out.read_text())
+    assert (result["target"], result["clock"]) == ("emulator", "virtual")
+
+
+async def test_lab_experiments_refuse_on_hardware_with_one_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    for argv in (
+        ["arm", "hover", "--target", "hardware"],
+        ["arm", "payload", "--target", "hardware"],
+        ["sweep", "--target", "hardware", "--delay-at", "link", "--host", "127.0.0.1"],
+    ):
+        capsys.readouterr()
+        assert await cli(*argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error:") and "\n" not in err, err
+
+
+def test_dry_run_prints_the_plan_without_connecting(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "plan.json"
+    # 192.0.2.1 (TEST-NET-1) is never contacted: a dry run opens no socket at all.
+    assert client_main(["sweep", "--target", "hardware", "--host", "192.0.2.1", "--dry-run",
+                        "--json", str(out)]) == 0  # fmt: skip
+    plan = json.loads(out.read_text())
+    assert plan["dry_run"] and plan["target"] == "hardware"
+    rows = {row["R"]: row for row in plan["rows"]}
+    for r, (K, _, _, critical) in LESSON.items():
+        assert tuple(round(k, 1) for k in rows[r]["K"]) == K
+        assert rows[r]["delays_ms"][-1] == critical
+    assert plan["envelope"]["band_rad"] == 0.1
+    assert "nothing moved" in capsys.readouterr().out
+
+
+def assert_lesson(result: dict[str, Any]) -> None:
+    rows = {row["R"]: row for row in result["rows"]}
+    for r, (K, settle, peak, critical) in LESSON.items():
+        row = rows[r]
+        assert tuple(round(k, 1) for k in row["K"]) == K
+        assert round(row["peak_u"], 1) == peak
+        assert abs(row["settle_s"] - settle) <= SETTLE_TOL_S, row
+        assert row["critical_delay_ms"] is not None
+        assert abs(row["critical_delay_ms"] - critical) <= DELAY_STEP_MS, row
+
+
+@pytest.mark.slow
+async def test_sweep_on_hardware_with_the_delay_in_the_host(tmp_path: Path) -> None:
+    out = tmp_path / "sweep.json"
+    async with lab_less("double-integrator") as ip, sentinel() as (port, seen):
+        assert await cli("sweep", *hardware(ip, port), "--json", str(out)) == 0
+    assert seen == []
+    result = json.loads(out.read_text())
+    assert (result["target"], result["delay_at"], result["clock"]) == (
+        "hardware",
+        "host",
+        "realtime",
+    )
+    assert_lesson(result)
+
+
+@pytest.mark.slow
+async def test_sweep_realtime_with_the_delay_in_the_link(
+    tmp_path: Path, emulator: Callable[..., Any]
+) -> None:
+    out = tmp_path / "sweep.json"
+    async with emulator("--plant", "double-integrator", "--clock", "realtime") as daemon:
+        lab_host, lab_port = daemon.lab_address
+        argv = ["sweep", "--host", daemon.arms[0].ip, "--lab-host", lab_host]
+        argv += ["--lab-port", str(lab_port), "--delay-at", "link", "--no-progress"]
+        assert await cli(*argv, "--json", str(out)) == 0
+    result = json.loads(out.read_text())
+    assert (result["target"], result["delay_at"]) == ("emulator", "link")
+    assert_lesson(result)
+
+
+@pytest.mark.slow
+async def test_sweep_virtual_with_the_delay_in_the_host(
+    tmp_path: Path, emulator: Callable[..., Any]
+) -> None:
+    """In lockstep the host FIFO and the uplink delay are the same delay: the lesson exactly."""
+    out = tmp_path / "sweep.json"
+    async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
+        lab_host, lab_port = daemon.lab_address
+        argv = ["sweep", "--host", daemon.arms[0].ip, "--lab-host", lab_host]
+        argv += ["--lab-port", str(lab_port), "--delay-at", "host", "--no-progress"]
+        assert await cli(*argv, "--json", str(out)) == 0
+    result = json.loads(out.read_text())
+    assert result["delay_at"] == "host"
+    rows = {row["R"]: row for row in result["rows"]}
+    for r, (_, settle, _, critical) in LESSON.items():
+        assert round(rows[r]["settle_s"], 2) == settle
+        assert rows[r]["critical_delay_ms"] == critical
