@@ -15,6 +15,7 @@ import numpy as np
 
 from protocol.wire import ErrorState
 
+from ..control import settling_time as control_settling_time
 from ..control._validation import FloatArray
 from ..loop import Trace
 from .model import N as NJ
@@ -64,7 +65,8 @@ def settling_time(
     """Time after t_event until every joint stays within ±band of its final value.
 
     With e_f = mean of e over [t_end − 0.2 s, t_end), the settling time is t_s − t_event with
-    t_s the first sample such that max_j |e_j(t) − e_f,j| ≤ band for every t in [t_s, t_end).
+    t_s the first sample such that max_j |e_j(t) − e_f,j| < band for every t in [t_s, t_end)
+    (`client.control.settling_time`, the client's one definition).
     None if the last sample of the window is still outside (it did not settle).
     """
     w = (t >= t_event - 1e-9) & (t < t_end - 1e-9)
@@ -72,13 +74,12 @@ def settling_time(
         return None
     tw, ew = t[w], e[w]
     final = _tail_mean(tw, ew, t_end)
-    outside = np.flatnonzero(np.max(np.abs(ew - final), axis=1) > band)
-    if outside.size == 0:
-        return 0.0
-    last = int(outside[-1])
-    if last == len(tw) - 1:
+    # The client's one definition (python-control's step_info shape), on the worst joint's
+    # deviation from its final value, with the band absolute (x0_mag · frac = band).
+    settle = control_settling_time(tw, np.max(np.abs(ew - final), axis=1), band, 1.0)
+    if not np.isfinite(settle):
         return None
-    return float(tw[last + 1] - t_event)
+    return float(settle + tw[0] - t_event)
 
 
 def _tail_mean(t: FloatArray, e: FloatArray, t_end: float) -> FloatArray:

@@ -106,13 +106,18 @@ def simulate_delayed(
 def settling_time(t: ArrayLike, pos: ArrayLike, x0_mag: float, frac: float = 0.01) -> float:
     """Time after which ``|pos|`` stays inside the band ``frac * x0_mag``.
 
-    With samples ``(t_i, p_i)``, the settling time is ``t_s - t_0`` where
+    The client's one settling-time definition (the lesson's tables, the arm's figures and the
+    model predictions all use it). It is python-control's ``step_info`` ``SettlingTime``:
+    with ``pos`` the deviation from the final value ``y_f`` and ``x0_mag = |y_f - y_0|``, a
+    sample is outside when ``|pos| >= frac * x0_mag`` (``step_info``: ``|y/y_f - 1| >=
+    SettlingTimeThreshold``, for ``y_0 = 0``), and the settling time is the time of the sample
+    after the last one outside. With samples ``(t_i, p_i)`` it is ``t_s - t_0`` where
 
         t_s = min { t_i : |p_j| < frac * x0_mag for every j >= i }
 
     i.e. measured from the first sample (the start of the step). Returns ``0.0`` if the
-    trace never leaves the band and ``math.inf`` if its last sample is outside it
-    (it never settles within the record). Sample times need not be uniform.
+    trace never leaves the band and ``math.inf`` if its last sample is outside it (it never
+    settles within the record; ``step_info`` says NaN). Sample times need not be uniform.
 
     Parameters
     ----------

@@ -6,6 +6,7 @@ import numpy as np
 
 from protocol.wire import ErrorState
 
+from ..control import settling_time as control_settling_time
 from ..loop import Trace
 
 DIVERGED_FACTOR = 4.0
@@ -24,14 +25,8 @@ burst of late ticks on a loaded host re-excites a stable loop briefly, which mov
 
 
 def settling_time(t: np.ndarray, error: np.ndarray, step: float, frac: float = 0.01) -> float:
-    """First time after which |error| stays below frac·step (inf if never)."""
-    inside = np.abs(error) < frac * abs(step)
-    bad = np.flatnonzero(~inside)
-    if bad.size == 0:
-        return float(t[0])
-    if bad[-1] == len(t) - 1:
-        return float("inf")
-    return float(t[bad[-1] + 1])
+    """1 % settling of a step response: `client.control.settling_time` (inf if never)."""
+    return control_settling_time(t, error, abs(step), frac)
 
 
 def step_figures(trace: Trace, step: float, joint: int = 0) -> dict[str, float | bool]:
