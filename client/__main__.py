@@ -19,6 +19,7 @@ from typing import Any
 
 from .experiments import arm as arm_experiments
 from .experiments import augmented, bryson, latency, plans, sweep
+from .experiments.joint_model import ARM_JOINT_STEP, DEFAULT_START_POSE
 from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
 from .experiments.session import Session, SessionError
@@ -47,7 +48,28 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--R", type=float, nargs="+", default=list(sweep.LESSON_R))
     s.add_argument("--q-tol", type=float, default=LESSON_TOLERANCES[0])
     s.add_argument("--v-tol", type=float, default=LESSON_TOLERANCES[1])
-    s.add_argument("--step", type=float, default=0.05)
+    s.add_argument(
+        "--step",
+        type=float,
+        help=f"rad (default 0.05; with --arm-joint {ARM_JOINT_STEP:g}: the gentlest gain's "
+        "first torque must break the joint's stiction)",
+    )
+    s.add_argument(
+        "--arm-joint",
+        type=int,
+        metavar="J",
+        help="an arm's joint J as the lesson's plant (0 = base yaw, 1 = shoulder): "
+        "external_effort, τ = M_jj·u, the other joints held",
+    )
+    s.add_argument(
+        "--start-pose",
+        type=_floats,
+        default=DEFAULT_START_POSE,
+        help="--arm-joint: the pose the arm starts in and is held at (7 values)",
+    )
+    s.add_argument(
+        "--payload-kg", type=float, default=0.0, help="--arm-joint: the payload fitted (M_jj)"
+    )
 
     a = sub.add_parser(
         "augmented", parents=[common], help="naive Bryson vs delay-augmented LQR at a delay"
@@ -70,6 +92,14 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--step", type=float, default=0.05)
     arm_experiments.add_parser(sub, [common])
     return p
+
+
+def _default_step(args: argparse.Namespace) -> float:
+    return 0.05 if args.arm_joint is None else ARM_JOINT_STEP
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.replace(",", " ").split())
 
 
 def _tolerances(p: argparse.ArgumentParser) -> None:
@@ -96,8 +126,11 @@ def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[st
             R=tuple(args.R),
             q_tol=args.q_tol,
             v_tol=args.v_tol,
-            step=args.step,
+            step=args.step if args.step is not None else _default_step(args),
             rate_hz=args.rate_hz,
+            arm_joint=args.arm_joint,
+            start_pose=tuple(args.start_pose),
+            payload_kg=args.payload_kg,
         )
         return (
             _sweep_units(ss),

@@ -16,10 +16,15 @@ NUM_JOINTS = 7
 
 @dataclass
 class JointStateFeedback:
-    """u = −K (x − x_ref) on one joint, effort mode (for the double integrator, rad/s²).
+    """u = −K (x − x_ref) on one joint, in effort or external_effort mode.
 
-    The other joints get zero effort. With `delay_ticks` > 0 and an augmented gain
-    (1 × (2 + d)), the commands still in flight are part of the state: z = (x, u_{k−d}…u_{k−1}).
+    For the double integrator u is the joint's acceleration (rad/s²) and is sent as is. On an
+    arm joint (`inertia` = M_jj, `hold` given) it is sent as the torque τ = M_jj·u in
+    external_effort mode (the firmware cancels gravity and friction), and the other joints are
+    held in position mode at `hold`; otherwise they get zero effort.
+
+    With `delay_ticks` > 0 and an augmented gain (1 × (2 + d)), the commands still in flight
+    are part of the state: z = (x, u_{k−d}…u_{k−1}).
     """
 
     K: np.ndarray
@@ -27,10 +32,26 @@ class JointStateFeedback:
     joint: int = 0
     delay_ticks: int = 0
     mode: Mode = Mode.EFFORT
+    inertia: float = 1.0
+    """M_jj (kg·m²): the torque per rad/s² of the lesson's command."""
+    hold: np.ndarray | None = None
+    """Every joint's position-mode target but `joint`'s (None: zero effort on them)."""
     _buffer: list[float] = field(default_factory=list)
 
     def reset(self) -> None:
         self._buffer = [0.0] * self.delay_ticks
+
+    def command(self, u: float) -> RobotInput:
+        external = self.mode == Mode.EXTERNAL_EFFORT
+        joints = []
+        for j in range(NUM_JOINTS):
+            if j == self.joint:
+                joints.append(JointInput.effort_command(self.inertia * u, external))
+            elif self.hold is not None:
+                joints.append(JointInput.position_command(float(self.hold[j])))
+            else:
+                joints.append(JointInput.effort_command(0.0, external))
+        return RobotInput(tuple(joints))
 
     def __call__(self, obs: Observation) -> RobotInput:
         x = np.array([obs.q[self.joint] - self.reference, obs.qd[self.joint]])
@@ -38,10 +59,14 @@ class JointStateFeedback:
         u = float(-(np.asarray(self.K).reshape(1, -1) @ z)[0])
         if self.delay_ticks:
             self._buffer = [*self._buffer[1:], u]
-        efforts = [0.0] * NUM_JOINTS
-        efforts[self.joint] = u
-        external = self.mode == Mode.EXTERNAL_EFFORT
-        return RobotInput(tuple(JointInput.effort_command(e, external) for e in efforts))
+        return self.command(u)
+
+    @property
+    def modes(self) -> tuple[Mode, ...]:
+        """The modes this controller's commands are in, per joint."""
+        if self.hold is None:
+            return (self.mode,) * NUM_JOINTS
+        return tuple(self.mode if j == self.joint else Mode.POSITION for j in range(NUM_JOINTS))
 
 
 def zero_effort(external: bool = False) -> RobotInput:

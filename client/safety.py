@@ -9,10 +9,10 @@ idles it at the end) when any of these holds:
   peaks shrink (its poles are inside the unit circle), however slowly; a diverging one's grow,
   and they grow well before they reach the band, so this catches a marginally unstable loop (a
   delay just past the critical one) while it is still small.
-* **about to leave the band** — |e| plus the distance the joint would cover at its present speed
-  in `BRAKE_TICKS` host ticks exceeds the band (default ±0.1 rad about the reference). A fast
-  divergence (a gain far too high doubles its error every tick) leaves no room for peaks to be
-  counted; this is the look-ahead that stops it with the band still unbroken.
+* **about to leave the band** — the error the joint would have after `BRAKE_TICKS` host ticks
+  at its present speed, e + 3·dt·q̇, is outside the band (default ±0.1 rad about the
+  reference). A fast divergence (a gain far too high doubles its error every tick) leaves no
+  room for peaks to be counted; this is the look-ahead that stops it with the band unbroken.
 * **too fast** — |q̇| above a fraction (default 50 %) of the joint's velocity limit as the
   controller reports it (`joint_limits`), or a position outside the controller's own limits
   (with their tolerance), on any joint.
@@ -131,8 +131,8 @@ class Guard:
                 )
         for j in env.joints:
             e = float(q[j] - reference[j])
-            ahead = abs(e) + BRAKE_TICKS * self.period_s * abs(float(qd[j]))
-            if ahead > env.band_rad:
+            ahead = e + BRAKE_TICKS * self.period_s * float(qd[j])  # where it is heading
+            if max(abs(e), abs(ahead)) > env.band_rad:
                 return (
                     f"joint {j}: error {e:+.3f} rad at {qd[j]:+.2f} rad/s would leave the "
                     f"±{env.band_rad:g} rad band within {BRAKE_TICKS} ticks"

@@ -29,23 +29,56 @@ def settling_time(t: np.ndarray, error: np.ndarray, step: float, frac: float = 0
     return control_settling_time(t, error, abs(step), frac)
 
 
-def step_figures(trace: Trace, step: float, joint: int = 0) -> dict[str, float | bool]:
+FINAL_SPAN_S = 0.5
+MOVING_RAD_S = 0.01
+"""An arm joint still moving this fast (RMS over the last 0.5 s) has not come to rest."""
+
+
+def step_figures(
+    trace: Trace, step: float, joint: int = 0, start: float = 0.0, inertia: float | None = None
+) -> dict[str, float | bool]:
+    """Settling and peak command of a step from `start`.
+
+    An arm joint (`inertia` given: its command was sent as τ = inertia·u, reported here as the
+    lesson's u) settles about where it comes to rest, not about the reference: dry friction
+    stops it anywhere inside its dead band, and the error left there is reported on its own.
+    """
     a = trace.arrays()
-    error = a["q"][:, joint] - step
+    error = a["q"][:, joint] - (start + step)
+    if inertia is None:
+        return {
+            "settle_s": settling_time(a["t"], error, step),
+            "peak_u": float(np.abs(a["command"][:, joint]).max()),
+            "diverged": diverged(trace, step, joint, start),
+        }
+    final = error[a["t"] >= a["t"][-1] - FINAL_SPAN_S].mean()
     return {
-        "settle_s": settling_time(a["t"], error, step),
-        "peak_u": float(np.abs(a["command"][:, joint]).max()),
-        "diverged": diverged(trace, step, joint),
+        "settle_s": settling_time(a["t"], error - final, step),
+        "peak_u": float(np.abs(a["command"][:, joint]).max()) / inertia,
+        "diverged": not_at_rest(trace, step, joint, start),
     }
 
 
-def diverged(trace: Trace, step: float, joint: int = 0) -> bool:
-    """Unstable: an error state (limits), a stop by the safety envelope, an error beyond 4× the
-    step, or an error that does
-    not decay over the run's second half (growing, or held up by the effort limit)."""
+def not_at_rest(trace: Trace, step: float, joint: int, start: float) -> bool:
+    """An arm joint's loop diverged: an error state, a stop by the envelope, an error beyond 4×
+    the step, or still moving at the end. Not "the error does not decay": friction holds a
+    stable joint still at an error, and a stuck joint is not a diverging one."""
     if trace.error_state != ErrorState.NONE or trace.stopped is not None:
         return True
-    error = np.abs(trace.arrays()["q"][:, joint] - step)
+    a = trace.arrays()
+    if np.abs(a["q"][:, joint] - (start + step)).max() > DIVERGED_FACTOR * abs(step):
+        return True
+    tail = a["t"] >= a["t"][-1] - FINAL_SPAN_S
+    return bool(np.sqrt(np.mean(a["qd"][tail, joint] ** 2)) > MOVING_RAD_S)
+
+
+def diverged(trace: Trace, step: float, joint: int = 0, start: float = 0.0) -> bool:
+    """Unstable: an error state (limits), a stop by the safety envelope, an error beyond 4× the
+    step, or an error that does not decay over the run's second half (growing, or held up by
+    the effort limit)."""
+    if trace.error_state != ErrorState.NONE or trace.stopped is not None:
+        return True
+    error = np.abs(trace.arrays()["q"][:, joint] - (start + step))
     if error.max() > DIVERGED_FACTOR * abs(step):
         return True
     n = len(error)

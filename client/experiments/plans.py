@@ -21,12 +21,12 @@ def _run(step: float, seconds: float, rate_hz: float) -> dict[str, Any]:
 
 
 def plan(args: argparse.Namespace) -> dict[str, Any]:
-    start = {"start_pose_rad": [0.0] * 7}
+    start: dict[str, Any] = {"start_pose_rad": [0.0] * 7}
     if args.experiment == "sweep":
+        step = args.step if args.step is not None else (0.05 if args.arm_joint is None else 0.08)
         ss = sweep.SweepSettings(
-            R=tuple(args.R), q_tol=args.q_tol, v_tol=args.v_tol, step=args.step,
-            rate_hz=args.rate_hz,
-        )  # fmt: skip
+            R=tuple(args.R), q_tol=args.q_tol, v_tol=args.v_tol, step=step, rate_hz=args.rate_hz
+        )
         rows = []
         for r in ss.R:
             d = sweep.design(ss, r)
@@ -45,6 +45,13 @@ def plan(args: argparse.Namespace) -> dict[str, Any]:
                     "critical_delay_ms_analytic": crit,
                 }
             )
+        if args.arm_joint is not None:
+            start = {
+                "start_pose_rad": list(args.start_pose),
+                "arm_joint": args.arm_joint,
+                "mode": "external_effort on the joint (τ = M_jj·u, M_jj from the controller's "
+                "description), the others held in position mode",
+            }
         return {"experiment": "sweep", **start, "rows": rows}
     if args.experiment == "augmented":
         sa = augmented.AugmentedSettings(

@@ -240,12 +240,27 @@ class Session:
             self.refuse_on_hardware("setting the plant's payload")
         await self.driver.clear_error()
 
-    async def fresh_start(self, uplink_delay_ms: float = 0.0) -> None:
-        """The lesson's start: at rest at the start pose, the delay set, every joint in effort."""
-        await self.reset(uplink_delay_ms=uplink_delay_ms)
-        if self.hardware:
-            await self.approach(self.start_pose[:NJ], gripper_m=float(self.start_pose[NJ]))
-        await self.driver.set_modes((Mode.EFFORT,) * NUM_JOINTS)
+    async def fresh_start(
+        self, uplink_delay_ms: float = 0.0, controller: JointStateFeedback | None = None
+    ) -> None:
+        """The lesson's start: at rest at the start pose, the delay set, the joints in the
+        controller's modes (default: every joint in effort). On the emulator the lab's reset
+        is the start pose (q = 0) unless the controller holds the others elsewhere."""
+        held = controller is not None and controller.hold is not None
+        moves = self.hardware or held
+        # A move first: the delay only after it and the mode switch, or position commands
+        # still in flight would reach the drives after the switch (refused: wrong mode).
+        await self.reset(uplink_delay_ms=0.0 if moves else uplink_delay_ms)
+        if moves:
+            pose = controller.hold if held and controller is not None else self.start_pose
+            assert pose is not None
+            await self.approach(pose[:NJ], gripper_m=float(pose[NJ]))
+        modes = (Mode.EFFORT,) * NUM_JOINTS if controller is None else controller.modes
+        await self.driver.set_modes(modes)
+        if held and controller is not None:
+            self.driver.send(controller.command(0.0))  # no effort yet; the others held
+        if moves:
+            await self.set_delay(uplink_delay_ms)
 
     async def measured(self) -> np.ndarray:
         """Every joint's position now: the lab's plant state, or the controller's own output."""
@@ -355,19 +370,34 @@ class Session:
         steps: int,
         delay_ticks: int = 0,
         uplink_delay_ms: float = 0.0,
+        *,
+        joint: int = 0,
+        inertia: float = 1.0,
+        hold: np.ndarray | None = None,
     ) -> Trace:
-        """The lesson's step on joint 0 from the start pose, u = −K(x − x_ref), the command
-        delayed by `uplink_delay_ms` (link or host). `delay_ticks`: an augmented gain's."""
-        await self.fresh_start(uplink_delay_ms)
-        joint = 0
-        reference = float(self.start_pose[joint]) + step
+        """The lesson's step on `joint` from its start, u = −K(x − x_ref), the command
+        delayed by `uplink_delay_ms` (link or host). `delay_ticks`: an augmented gain's.
+
+        The double integrator (default): every joint in effort, u sent as is, the start pose
+        `start_pose`. An arm joint: `hold` is the start pose, the other joints are held there in
+        position mode, and u is sent as τ = inertia·u in external_effort mode."""
+        start = self.start_pose if hold is None else np.asarray(hold, dtype=float)
+        reference = float(start[joint]) + step
         controller = JointStateFeedback(
-            np.asarray(K, dtype=float), reference=reference, delay_ticks=delay_ticks
+            np.asarray(K, dtype=float),
+            reference=reference,
+            joint=joint,
+            delay_ticks=delay_ticks,
+            mode=Mode.EFFORT if hold is None else Mode.EXTERNAL_EFFORT,
+            inertia=inertia,
+            hold=None if hold is None else start,
         )
-        target = np.array(self.start_pose, dtype=float)
-        target[joint] = reference  # the other joints are not regulated (zero effort)
+        await self.fresh_start(uplink_delay_ms, controller)
+        target = np.array(start, dtype=float)
+        target[joint] = reference  # the other joints: not regulated, or held where they are
+        fill = zero_effort() if hold is None else controller.command(0.0)
         trace = await self._hostloop(
-            controller, steps, lambda t: target, (joint,), self._fifo_for(zero_effort())
+            controller, steps, lambda t: target, (joint,), self._fifo_for(fill)
         )
         await self._after(trace)
         return trace

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ..arm.model import N as NJ
 from ..control import (
     bryson,
     c2d_zoh,
@@ -22,9 +23,18 @@ from ..control import (
     double_integrator,
     natural_frequency_damping,
 )
+from ..joint_control import NUM_JOINTS
 from ..loop import Trace
-from .metrics import diverged, step_figures
-from .session import Session
+from .joint_model import (
+    DEFAULT_START_POSE,
+    FIRMWARE_TICK_S,
+    ArmJoint,
+    inertia,
+    leftovers,
+    predicted,
+)
+from .metrics import diverged, not_at_rest, step_figures
+from .session import Session, SessionError
 
 LESSON_R = (0.25, 0.015625, 0.0009765625)
 
@@ -40,6 +50,12 @@ class SweepSettings:
     delay_seconds: float = 8.0
     delay_step_ms: float = 10.0
     max_delay_ms: float = 300.0
+    arm_joint: int | None = None
+    """None: the double integrator's joint 0. J: arm joint J as the lesson's plant."""
+    start_pose: tuple[float, ...] = DEFAULT_START_POSE
+    """--arm-joint: where the arm starts and the other joints are held (6 joints + gripper)."""
+    payload_kg: float = 0.0
+    """--arm-joint: the payload the model is told (M_jj depends on it)."""
 
 
 def design(settings: SweepSettings, r: float) -> dict[str, Any]:
@@ -64,16 +80,38 @@ async def run_sweep(
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     rows = []
+    arm = _arm_joint(session, settings)
+    joint = 0 if arm is None else arm.joint
+    start = 0.0 if arm is None else float(arm.pose[joint])
+    on_joint: dict[str, Any] = {}
+    if arm is not None:
+        on_joint = {"joint": arm.joint, "inertia": arm.inertia, "hold": arm.pose}
+
+    async def step_response(K: np.ndarray, steps: int, delay_ms: float = 0.0) -> Trace:
+        return await session.step_response(
+            K, settings.step, steps, uplink_delay_ms=delay_ms, **on_joint
+        )
+
     for r in settings.R:
         d = design(settings, r)
         K = d["K"]
         steps = round(settings.step_seconds * settings.rate_hz)
         if progress:
             progress(f"R = {r:g}: step response")
-        trace = await session.step_response(K, settings.step, steps)
+        trace = await step_response(K, steps)
         if on_trace:
             on_trace(f"R={r:g}/step", trace)
-        figures = step_figures(trace, settings.step)
+        figures = step_figures(
+            trace, settings.step, joint, start, None if arm is None else arm.inertia
+        )
+        extra: dict[str, Any] = {}
+        if arm is not None:
+            tick = 0.0 if session.virtual else FIRMWARE_TICK_S
+            extra["model"] = {
+                **predicted(K, 1.0 / settings.rate_hz, tick, settings.step, settings.step_seconds),
+                "dead_band_mrad": 1e3 * arm.stiction_nm / (float(K[0]) * arm.inertia),
+            }
+            extra["leftovers"] = leftovers(trace, joint, arm.pose, start + settings.step)
         timing = _timing(trace)
         critical = None
         delay_ms = settings.delay_step_ms
@@ -81,9 +119,13 @@ async def run_sweep(
             if progress:
                 progress(f"R = {r:g}: delay {delay_ms:.0f} ms ({session.delay_at})")
             steps = round(settings.delay_seconds * settings.rate_hz)
-            trace = await session.step_response(K, settings.step, steps, uplink_delay_ms=delay_ms)
+            trace = await step_response(K, steps, delay_ms)
             timing = _timing(trace, timing)
-            if diverged(trace, settings.step):
+            if (
+                diverged(trace, settings.step, joint, start)
+                if arm is None
+                else not_at_rest(trace, settings.step, joint, start)
+            ):
                 critical = delay_ms
                 if on_trace:
                     on_trace(f"R={r:g}/delay={delay_ms:.0f}ms", trace)
@@ -101,6 +143,7 @@ async def run_sweep(
                 "critical_delay_ms": critical,
                 "critical_delay_ms_analytic": d["critical_delay_ms_analytic"],
                 "host_timing": timing,
+                **extra,
             }
         )
     return {
@@ -112,7 +155,23 @@ async def run_sweep(
         "step_rad": settings.step,
         "Q": np.diag([1 / settings.q_tol**2, 1 / settings.v_tol**2]).tolist(),
         "rows": rows,
+        **({} if arm is None else {"arm_joint": arm.as_dict()}),
     }
+
+
+def _arm_joint(session: Session, settings: SweepSettings) -> ArmJoint | None:
+    if settings.arm_joint is None:
+        return None
+    if session.description is None or session.description.num_joints < NUM_JOINTS:
+        raise SessionError("--arm-joint needs an arm's description from the controller")
+    if not 0 <= settings.arm_joint < NJ:
+        raise SessionError(f"--arm-joint must be an arm joint, 0..{NJ - 1}")
+    pose = np.asarray(settings.start_pose, dtype=float)
+    if pose.shape != (NUM_JOINTS,):
+        raise SessionError(f"the start pose needs {NUM_JOINTS} values (6 joints + gripper)")
+    j = settings.arm_joint
+    stiction = max(session.description.joint_characteristics[j].friction_constant_term, 0.0)
+    return ArmJoint(j, pose, inertia(session.description, pose, j, settings.payload_kg), stiction)
 
 
 def _timing(trace: Trace, so_far: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -124,6 +183,41 @@ def _timing(trace: Trace, so_far: dict[str, Any] | None = None) -> dict[str, Any
         "stale_ticks": before["stale_ticks"] + trace.stale_ticks,
         "max_lateness_ms": max(before["max_lateness_ms"], late),
     }
+
+
+def _ms(value: float | None) -> str:
+    return "none" if value is None else f"{value:.0f} ms"
+
+
+def _arm_heading(arm: dict[str, Any]) -> list[str]:
+    pose = ", ".join(f"{v:g}" for v in arm["start_pose"])
+    return [
+        f"arm joint {arm['joint']} ({arm['name']}) as the lesson's plant: {arm['mode']}; "
+        f"M_jj = {arm['inertia_kg_m2']:.4g} kg·m² at q* = [{pose}]"
+    ]
+
+
+def _arm_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The linear model's figures beside each measured row, and what differs, measured."""
+    lines = [
+        "linear model of the joint (double integrator, u applied one firmware tick late):",
+        f"{'R':>10}  {'tick':>6}  {'settle':>7}  {'peak u':>7}  {'crit. delay':>11}  "
+        f"{'dead band':>9}  {'friction left':>13}  {'coupling':>16}",
+    ]
+    for row in rows:
+        m, left = row["model"], row["leftovers"]
+        lines.append(
+            f"{row['R']:>10.7g}  {m['tick_ms']:4.1f}ms  {m['settle_s']:6.2f}s  "
+            f"{m['peak_u']:7.1f}  {_ms(m['critical_delay_ms']):>11}  "
+            f"{m['dead_band_mrad']:4.1f} mrad  {left['friction_left_mrad']:8.2f} mrad  "
+            f"{left['coupling_mrad']:6.2f} mrad j{left['coupling_joint']}"
+        )
+    lines.append(
+        "dead band: F/(kp·M_jj), where the calibrated friction F holds the joint (the "
+        "firmware's compensation is zero at rest); friction left: measured, mean |error| over "
+        "the last 0.5 s; coupling: the held joints' largest give; settle: about the rest point"
+    )
+    return lines
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -149,6 +243,9 @@ def format_table(result: dict[str, Any]) -> str:
             f"{row['peak_u']:7.1f}  {row['wn_rad_s']:6.1f}  {row['zeta']:5.2f}  "
             f"{crit:>11}  {ana:>8}"
         )
+    if "arm_joint" in result:
+        lines[1:1] = _arm_heading(result["arm_joint"])
+        lines += _arm_lines(result["rows"])
     starved = [row for row in result["rows"] if row.get("host_timing", {}).get("deadline_misses")]
     for row in starved:
         t = row["host_timing"]
