@@ -81,6 +81,14 @@ class Trace:
     def __len__(self) -> int:
         return len(self.t)
 
+    def extend(self, trace: Trace, offset_s: float) -> None:
+        """Append a later segment's ticks, its times shifted by `offset_s` (one clock)."""
+        self.t.extend(t + offset_s for t in trace.t)
+        for key in ("q", "qd", "reference", "command", "rtt_ms", "lateness_ms"):
+            getattr(self, key).extend(getattr(trace, key))
+        self.deadline_misses += trace.deadline_misses
+        self.stale_ticks += trace.stale_ticks
+
 
 def _observation(t_s: float, output: RobotOutput) -> Observation:
     j = output.joints

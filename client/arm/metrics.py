@@ -9,7 +9,7 @@ steady error beside it says where the joint stopped.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -18,6 +18,9 @@ from protocol.wire import ErrorState
 from ..control import settling_time as control_settling_time
 from ..control._validation import FloatArray
 from ..loop import Trace
+
+if TYPE_CHECKING:
+    from .controllers import Record
 from .model import N as NJ
 
 SETTLE_BAND_RAD = 0.002
@@ -44,6 +47,26 @@ class ArmRun:
     error_state: ErrorState
     trace: Trace
     """The host loop's own trace (joined), for rerun."""
+
+    @classmethod
+    def of(cls, name: str, trace: Trace, record: Record) -> ArmRun:
+        """The run from the loop's trace and the controller's record (the ticks both have)."""
+        n = min(len(trace), len(record.t))
+        if n == 0:
+            raise RuntimeError(f"{name}: the run produced no samples ({trace.error_state.name})")
+        a = trace.arrays()
+        return cls(
+            name=name,
+            t=np.array(record.t[:n]),
+            q=a["q"][:n, :NJ],
+            qd=a["qd"][:n, :NJ],
+            q_ref=np.array(record.q_ref[:n]),
+            effort=np.array(record.effort[:n]),
+            command=np.array(record.command[:n]),
+            disturbance=np.array(record.disturbance[:n]),
+            error_state=trace.error_state,
+            trace=trace,
+        )
 
     @property
     def error(self) -> FloatArray:

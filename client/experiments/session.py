@@ -443,13 +443,13 @@ class Session:
             controller.time_offset_s = elapsed
             steps = round(duration * self.rate_hz)
             trace = await self._arm_loop(controller, steps, True, widen_rad)
-            _append(joined, trace, elapsed)
+            joined.extend(trace, elapsed)
             elapsed += steps / self.rate_hz
             if trace.error_state != ErrorState.NONE or trace.stopped is not None:
                 joined.error_state, joined.stopped = trace.error_state, trace.stopped
                 break
         await self._after(joined)
-        return _arm_run(name, joined, controller)
+        return ArmRun.of(name, joined, controller.record)
 
 
 async def _clock(lab: LabClient | None, clock: str | None) -> str:
@@ -474,31 +474,3 @@ def _delay_at(target: str, delay_at: str | None) -> str:
     if target == "hardware" and delay_at == "link":
         raise RefusedOnHardware("--delay-at link needs the emulator's uplink; use --delay-at host")
     return delay_at
-
-
-def _append(joined: Trace, trace: Trace, offset: float) -> None:
-    joined.t.extend(t + offset for t in trace.t)
-    for key in ("q", "qd", "reference", "command", "rtt_ms", "lateness_ms"):
-        getattr(joined, key).extend(getattr(trace, key))
-    joined.deadline_misses += trace.deadline_misses
-    joined.stale_ticks += trace.stale_ticks
-
-
-def _arm_run(name: str, trace: Trace, controller: StateFeedback | VendorPosition) -> ArmRun:
-    record = controller.record
-    n = min(len(trace), len(record.t))
-    if n == 0:
-        raise RuntimeError(f"{name}: the run produced no samples ({trace.error_state.name})")
-    a = trace.arrays()
-    return ArmRun(
-        name=name,
-        t=np.array(record.t[:n]),
-        q=a["q"][:n, :NJ],
-        qd=a["qd"][:n, :NJ],
-        q_ref=np.array(record.q_ref[:n]),
-        effort=np.array(record.effort[:n]),
-        command=np.array(record.command[:n]),
-        disturbance=np.array(record.disturbance[:n]),
-        error_state=trace.error_state,
-        trace=trace,
-    )

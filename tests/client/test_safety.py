@@ -12,6 +12,7 @@ import pytest
 from client.experiments.lesson import bryson_design
 from client.experiments.session import Session
 from client.joint_control import CommandFifo, zero_effort
+from client.lab import LabClient
 from client.safety import DEFAULT_BAND_RAD, Envelope
 from protocol.wire import JointInput, JointLimit, RobotInput
 
@@ -114,3 +115,41 @@ async def test_an_unstable_gain_is_stopped_before_the_band_is_left(
     assert abs(held) < DEFAULT_BAND_RAD  # and the position hold braked it inside
     # The guarded run is the unguarded one, cut short (the same loop until the stop).
     np.testing.assert_allclose(guarded, free[: len(guarded)], rtol=0, atol=1e-6)
+
+
+class Boom(RuntimeError):
+    pass
+
+
+async def test_an_exception_mid_run_ends_in_a_hold_then_idle(
+    emulator: Callable[..., Any],
+) -> None:
+    """Any exception ends as a stop does: the session's close holds the arm, then idles it."""
+    K = bryson_design(0.05, 1.0, 8.0, 100.0).K.ravel()
+    async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
+        lab_host, lab_port = daemon.lab_address
+        session = await Session.open(daemon.arms[0].ip, lab_host, lab_port, "virtual")
+        lab = await LabClient(lab_host, lab_port).connect()  # the test's own view
+        calls = 0
+        original = session.driver.send
+
+        def send(command: RobotInput) -> None:
+            nonlocal calls
+            calls += 1
+            if calls == 50:  # mid-step, the joint moving
+                raise Boom("a bug in the controller")
+            original(command)
+
+        session.driver.send = send  # type: ignore[method-assign]
+        try:
+            with pytest.raises(Boom):
+                await session.step_response(K, 0.05, 300)
+            moving = (await lab.status(arm=0))["arms"][0]
+            assert moving["modes"][0] == "effort"
+        finally:
+            session.driver.send = original  # type: ignore[method-assign]
+            await session.close()
+        arm = (await lab.status(arm=0))["arms"][0]
+        await lab.close()
+    assert set(arm["modes"]) == {"idle"}
+    assert abs(arm["velocities"][0]) < 0.05  # braked by the hold before the idle
