@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from protocol.description import ArmDescription
-from protocol.lab import ImpairmentSpec
+from protocol.lab import LAB_PORT, ImpairmentSpec
 from protocol.wire import ErrorState, JointInput, Mode, RobotInput
 
 from ..arm.controllers import StateFeedback, VendorPosition
@@ -122,7 +122,7 @@ class Session:
         cls,
         host: str,
         lab_host: str = "127.0.0.1",
-        lab_port: int = 0,
+        lab_port: int = LAB_PORT,
         clock: str | None = None,
         rate_hz: float = 100.0,
         lab_token: str | None = None,
