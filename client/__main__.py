@@ -10,7 +10,6 @@ import argparse
 import asyncio
 import json
 import math
-import os
 import signal
 import sys
 import threading
@@ -18,13 +17,13 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
-from protocol.lab import LAB_PORT
-
 from .experiments import arm as arm_experiments
-from .experiments import augmented, bryson, latency, sweep
+from .experiments import augmented, bryson, latency, plans, sweep
+from .experiments.joint_model import ARM_JOINT_STEP, DEFAULT_START_POSE
 from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
-from .experiments.session import Session
+from .experiments.session import Session, SessionError
+from .experiments.target import add_connection_options, format_plan, open_session, plan_header
 from .settings import EXIT_USAGE, ConfigError, Parser, declare
 from .traces import TraceSink
 
@@ -34,16 +33,7 @@ Runner = Callable[[Session, Callable[..., None], Progress], Awaitable[dict[str, 
 def parser() -> argparse.ArgumentParser:
     p = Parser(prog="python -m client", description=__doc__)
     common = Parser(add_help=False)
-    common.add_argument("--host", default="127.0.0.1", help="the controller's address")
-    common.add_argument("--lab-host", default="127.0.0.1", help="the emulator's lab address")
-    common.add_argument("--lab-port", type=int, default=LAB_PORT)
-    common.add_argument(
-        "--lab-token",
-        default=os.environ.get("INERVE_LAB_TOKEN"),
-        help="token for the emulator's lab (default: $INERVE_LAB_TOKEN)",
-    )
-    common.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
-    common.add_argument("--rate-hz", type=float, default=100.0, help="host loop rate")
+    add_connection_options(common)
     common.add_argument("--json", type=Path, help="write the result here")
     common.add_argument(
         "--rerun",
@@ -59,7 +49,28 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--R", type=float, nargs="+", default=list(sweep.LESSON_R))
     s.add_argument("--q-tol", type=float, default=LESSON_TOLERANCES[0])
     s.add_argument("--v-tol", type=float, default=LESSON_TOLERANCES[1])
-    s.add_argument("--step", type=float, default=0.05)
+    s.add_argument(
+        "--step",
+        type=float,
+        help=f"rad (default 0.05; with --arm-joint {ARM_JOINT_STEP:g}: the gentlest gain's "
+        "first torque must break the joint's stiction)",
+    )
+    s.add_argument(
+        "--arm-joint",
+        type=int,
+        metavar="J",
+        help="an arm's joint J as the lesson's plant (0 = base yaw, 1 = shoulder): "
+        "external_effort, τ = M_jj·u, the other joints held",
+    )
+    s.add_argument(
+        "--start-pose",
+        type=_floats,
+        default=DEFAULT_START_POSE,
+        help="--arm-joint: the pose the arm starts in and is held at (7 values)",
+    )
+    s.add_argument(
+        "--payload-kg", type=float, default=0.0, help="--arm-joint: the payload fitted (M_jj)"
+    )
 
     a = sub.add_parser(
         "augmented", parents=[common], help="naive Bryson vs delay-augmented LQR at a delay"
@@ -82,6 +93,14 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--step", type=float, default=0.05)
     arm_experiments.add_parser(sub, [common])
     return declare(p)  # every declared value checked while parsing (client/settings.py)
+
+
+def _default_step(args: argparse.Namespace) -> float:
+    return 0.05 if args.arm_joint is None else ARM_JOINT_STEP
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.replace(",", " ").split())
 
 
 def _tolerances(p: argparse.ArgumentParser) -> None:
@@ -108,8 +127,11 @@ def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[st
             R=tuple(args.R),
             q_tol=args.q_tol,
             v_tol=args.v_tol,
-            step=args.step,
+            step=args.step if args.step is not None else _default_step(args),
             rate_hz=args.rate_hz,
+            arm_joint=args.arm_joint,
+            start_pose=tuple(args.start_pose),
+            payload_kg=args.payload_kg,
         )
         return (
             _sweep_units(ss),
@@ -155,13 +177,17 @@ def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[st
 
 async def run(args: argparse.Namespace, sink: TraceSink) -> dict[str, Any]:
     units, runner, table = experiment(args)
+    if args.dry_run:
+        result = {**plan_header(args), **plans.plan(args)}
+        print(format_plan(result))
+        sink.close()
+        _write_json(args, result)
+        return result
     progress = Progress(units, sys.stderr.isatty() and not args.no_progress)
     session: Session | None = None
     try:
-        session = await Session.open(
-            args.host, args.lab_host, args.lab_port, args.clock, args.rate_hz, args.lab_token
-        )
-        result = await runner(session, sink.record, progress)
+        session = await open_session(args)
+        result = {**await runner(session, sink.record, progress), **session.header()}
     finally:
         progress.finish()
         if session is not None:
@@ -182,10 +208,14 @@ async def run(args: argparse.Namespace, sink: TraceSink) -> dict[str, Any]:
     if sink.dropped:
         result["rerun_dropped"] = list(sink.dropped)
         print(f"traces: {len(sink.dropped)} of {len(sink.recorded)} runs dropped (no viewer)")
+    _write_json(args, result)
+    return result
+
+
+def _write_json(args: argparse.Namespace, result: dict[str, Any]) -> None:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1) + "\n")
-    return result
 
 
 def hold_until_interrupted() -> None:
@@ -209,6 +239,14 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:  # a refused value: one line, before any connection
         print(f"{p.prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    try:
+        return _main(p, args)
+    except SessionError as exc:  # a target that cannot do what was asked: one line
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _main(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     if args.experiment == "arm":  # the coupled arm keeps its own sink (the 3D arm)
         asyncio.run(arm_experiments.run(args))
         return 0

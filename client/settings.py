@@ -56,6 +56,17 @@ STEP = Setting(
     _JOINT0.position_max,
     lo_open=True,  # a zero step has no settling time (1 % of nothing)
 )
+SWEEP_STEP = Setting(
+    "step",
+    float,
+    None,
+    "position step from rest (default 0.05; with --arm-joint, one the gentlest gain's first "
+    "torque can move through the joint's stiction)",
+    "rad",
+    0.0,
+    _JOINT0.position_max,
+    lo_open=True,
+)
 DELAY_MS = Setting(
     "delay_ms",
     float,
@@ -73,7 +84,7 @@ RESOLUTION_MS = Setting(
 COMMON = {s.name: s for s in (RATE_HZ, LAB_PORT)}
 """Options every experiment shares (the arm experiments too)."""
 EXPERIMENTS: dict[str, dict[str, Setting]] = {
-    "sweep": {s.name: s for s in (R, Q_TOL, V_TOL, STEP)},
+    "sweep": {s.name: s for s in (R, Q_TOL, V_TOL, SWEEP_STEP)},
     "augmented": {s.name: s for s in (DELAY_MS, Q_TOL, V_TOL, U_TOL, STEP)},
     "latency": {s.name: s for s in (SECONDS, RESOLUTION_MS)},
     "bryson": {s.name: s for s in (Q_TOL, V_TOL, U_TOL, STEP)},

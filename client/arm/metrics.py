@@ -9,14 +9,18 @@ steady error beside it says where the joint stopped.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from protocol.wire import ErrorState
 
+from ..control import settling_time as control_settling_time
 from ..control._validation import FloatArray
 from ..loop import Trace
+
+if TYPE_CHECKING:
+    from .controllers import Record
 from .model import N as NJ
 
 SETTLE_BAND_RAD = 0.002
@@ -44,6 +48,26 @@ class ArmRun:
     trace: Trace
     """The host loop's own trace (joined), for rerun."""
 
+    @classmethod
+    def of(cls, name: str, trace: Trace, record: Record) -> ArmRun:
+        """The run from the loop's trace and the controller's record (the ticks both have)."""
+        n = min(len(trace), len(record.t))
+        if n == 0:
+            raise RuntimeError(f"{name}: the run produced no samples ({trace.error_state.name})")
+        a = trace.arrays()
+        return cls(
+            name=name,
+            t=np.array(record.t[:n]),
+            q=a["q"][:n, :NJ],
+            qd=a["qd"][:n, :NJ],
+            q_ref=np.array(record.q_ref[:n]),
+            effort=np.array(record.effort[:n]),
+            command=np.array(record.command[:n]),
+            disturbance=np.array(record.disturbance[:n]),
+            error_state=trace.error_state,
+            trace=trace,
+        )
+
     @property
     def error(self) -> FloatArray:
         return np.asarray(self.q - self.q_ref, dtype=float)
@@ -64,7 +88,8 @@ def settling_time(
     """Time after t_event until every joint stays within ±band of its final value.
 
     With e_f = mean of e over [t_end − 0.2 s, t_end), the settling time is t_s − t_event with
-    t_s the first sample such that max_j |e_j(t) − e_f,j| ≤ band for every t in [t_s, t_end).
+    t_s the first sample such that max_j |e_j(t) − e_f,j| < band for every t in [t_s, t_end)
+    (`client.control.settling_time`, the client's one definition).
     None if the last sample of the window is still outside (it did not settle).
     """
     w = (t >= t_event - 1e-9) & (t < t_end - 1e-9)
@@ -72,13 +97,12 @@ def settling_time(
         return None
     tw, ew = t[w], e[w]
     final = _tail_mean(tw, ew, t_end)
-    outside = np.flatnonzero(np.max(np.abs(ew - final), axis=1) > band)
-    if outside.size == 0:
-        return 0.0
-    last = int(outside[-1])
-    if last == len(tw) - 1:
+    # The client's one definition (python-control's step_info shape), on the worst joint's
+    # deviation from its final value, with the band absolute (x0_mag · frac = band).
+    settle = control_settling_time(tw, np.max(np.abs(ew - final), axis=1), band, 1.0)
+    if not np.isfinite(settle):
         return None
-    return float(tw[last + 1] - t_event)
+    return float(settle + tw[0] - t_event)
 
 
 def _tail_mean(t: FloatArray, e: FloatArray, t_end: float) -> FloatArray:

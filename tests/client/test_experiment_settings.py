@@ -35,8 +35,7 @@ def run_client(argv: list[str]) -> tuple[int, str]:
     err = io.StringIO()
     connect = mock.AsyncMock(side_effect=AssertionError("a connection was attempted"))
     with (
-        mock.patch.object(client_main.Session, "open", connect),
-        mock.patch.object(client_main.arm_experiments.ArmLab, "open", connect),
+        mock.patch.object(client_main.Session, "open", connect),  # every experiment's way in
         contextlib.redirect_stderr(err),
         contextlib.redirect_stdout(io.StringIO()),
     ):
@@ -107,6 +106,8 @@ def test_the_declarations_defaults_are_the_parsers() -> None:
         args = p.parse_args([experiment])
         for name, s in {**COMMON, **declared}.items():
             value = getattr(args, name)
+            if s.default is None and value is None:  # sweep --step: chosen by --arm-joint
+                continue
             if s.default is None:  # --R: the lesson's list, each within the range
                 assert all(s.in_range(v) for v in value), (experiment, name, value)
             else:

@@ -179,9 +179,9 @@ def stable_loops(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return A, B, K
 
 
-@example(
-    (np.array([[0.5, 1e-311], [1e-311, 1e-311]]), np.zeros((2, 1)), np.zeros((1, 2)))
-).via("no loop: K = 0, B = 0, subnormal A (found by hypothesis)")
+@example((np.array([[0.5, 1e-311], [1e-311, 1e-311]]), np.zeros((2, 1)), np.zeros((1, 2)))).via(
+    "no loop: K = 0, B = 0, subnormal A (found by hypothesis)"
+)
 @settings(max_examples=150, deadline=None)
 @given(stable_loops())
 def test_certificate_agrees_with_frequency_sweep(loop: tuple[np.ndarray, ...]) -> None:
