@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:  # before anything starts: one line, the usage status
         print(f"inerve-emulator: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    configure_logging(config.log_level)
+    configure_logging(config.log_level, config.log_format)
     try:
         asyncio.run(serve(config))
     except OSError as exc:

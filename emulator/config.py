@@ -75,6 +75,7 @@ class DaemonConfig:
     watchdog: str = WATCHDOG.default
     watchdog_ms: float = WATCHDOG_MS.default
     log_level: str = LOG_LEVEL.default
+    log_format: str | None = None
     tcp_port: int = 50001
     udp_port: int = 50000
 
@@ -252,6 +253,12 @@ def parser() -> argparse.ArgumentParser:
     )
     WATCHDOG_MS.add_to(p)
     LOG_LEVEL.add_to(p)
+    p.add_argument(
+        "--log-format",
+        choices=("text", "json"),
+        help="text: one readable line per event; json: JSON lines (default: json unless "
+        "stderr is a terminal)",
+    )
     impairment = p.add_argument_group("impairment (see below)")
     for prefix, what in DIRECTION_PREFIXES.items():
         add_impairment_flags(impairment, prefix, what)
@@ -350,6 +357,7 @@ def merge(args: argparse.Namespace, toml: TomlFile | None = None) -> DaemonConfi
             raise exc.at(toml.where("firmware_version")) from None
     if args.firmware_version is not None:
         updates["firmware"] = args.firmware_version
+    updates["log_format"] = getattr(args, "log_format", None)
     cfg = replace(DaemonConfig(), **updates)
 
     toml_up: dict[str, Any] = {}

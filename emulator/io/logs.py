@@ -1,12 +1,20 @@
-"""Structured, rate-limited logging: a flood of bad datagrams must not flood the log."""
+"""Structured, rate-limited logging: a flood of bad datagrams must not flood the log.
+
+Two formats: JSON lines for machines (a supervisor, a log shipper, the tests), and a readable
+line for a person at a terminal. `default_log_format` picks JSON only when stderr is not a
+terminal, so `python -m emulator` in a shell reads well and under systemd or docker it parses.
+"""
 
 from __future__ import annotations
 
 import json
 import logging
+import sys
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TextIO
+
+LOG_FORMATS = ("text", "json")
 
 
 class JsonFormatter(logging.Formatter):
@@ -28,13 +36,41 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(entry)
 
 
-def configure_logging(level: str = "info", json_lines: bool = True) -> None:
+class TextFormatter(logging.Formatter):
+    """`14:03:07.125 WARNING  emulator 127.0.0.1  message`: local time to the millisecond.
+
+    The arm's address is the column that tells several arms of one daemon apart; a line that
+    concerns no arm (the daemon's own) leaves it out.
+    """
+
+    def format(self, record: logging.LogRecord) -> str:
+        clock = time.strftime("%H:%M:%S", time.localtime(record.created))
+        arm = getattr(record, "arm", "")
+        line = (
+            f"{clock}.{int(record.msecs):03d} {record.levelname:<8} {record.name}"
+            f"{' ' + str(arm) if arm else ''}  {record.getMessage()}"
+        )
+        if record.exc_info:
+            line += "\n" + self.formatException(record.exc_info)
+        return line
+
+
+def default_log_format(stream: TextIO | None = None) -> str:
+    """`text` when `stream` (default stderr) is a terminal, else `json`."""
+    stream = sys.stderr if stream is None else stream
+    try:
+        return "text" if stream.isatty() else "json"
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        return "json"
+
+
+def configure_logging(level: str = "info", fmt: str | None = None) -> None:
+    """One stderr handler on the root logger; `fmt` "text" or "json" (None: the default)."""
+    fmt = default_log_format() if fmt is None else fmt
+    if fmt not in LOG_FORMATS:
+        raise ValueError(f"log format {fmt!r}: expected one of {', '.join(LOG_FORMATS)}")
     handler = logging.StreamHandler()
-    handler.setFormatter(
-        JsonFormatter()
-        if json_lines
-        else logging.Formatter("%(asctime)s %(levelname)s %(name)s %(message)s")
-    )
+    handler.setFormatter(JsonFormatter() if fmt == "json" else TextFormatter())
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level.upper())
