@@ -50,9 +50,10 @@ fuzz: $(STAMP)
 clean:
 	rm -rf $(VENV) .venv-driver-* bench/.venv-sim .pytest_cache .mypy_cache .ruff_cache
 
-# --- docker: wheelhouse, images, compose stack and tests; see docker/README.md -----
+# --- docker: images, compose stack and tests; see docker/README.md -------------------------
 # BASE_IMAGE (environment or `make ... BASE_IMAGE=tag`) is the images' base; unset, the
 # Dockerfile's default, python:3.11-slim-bookworm. `make docker-base` prints a local one.
+# The images build their wheels themselves; `make wheelhouse` is for builders without an index.
 COMPOSE ?= $(shell docker compose version >/dev/null 2>&1 && echo 'docker compose' || echo docker-compose)
 COMPOSE_ENV := $(if $(BASE_IMAGE),BASE_IMAGE=$(BASE_IMAGE))
 COMPOSE_FILE_ARG := -f docker/compose.yaml
@@ -65,10 +66,10 @@ docker-base:
 wheelhouse: $(STAMP)
 	PYTHON=$(PY) docker/build-wheelhouse.sh
 
-docker-images: wheelhouse
+docker-images:
 	$(COMPOSE_ENV) $(COMPOSE) $(COMPOSE_FILE_ARG) --profile test --profile rerun build
 
-compose-up: wheelhouse
+compose-up:
 	$(COMPOSE_ENV) $(COMPOSE) $(COMPOSE_FILE_ARG) up --build --exit-code-from client
 
 compose-test: $(STAMP)

@@ -1,7 +1,7 @@
-# Images of the iNerve emulator and of the host-side client, built from a wheelhouse only.
+# Images of the iNerve emulator and of the host-side client, built from the checkout.
 #
-#   docker/build-wheelhouse.sh                      # fills docker/wheelhouse/ (once, needs PyPI)
-#   docker build -f docker/Dockerfile --target emulator -t inerve-hil/emulator:local docker
+#   docker compose -f docker/compose.yaml up --build          # or, by hand:
+#   docker build -f docker/Dockerfile --target emulator -t inerve-hil/emulator:local .
 #
 # Targets:
 #   emulator  python -m emulator (numpy, msgpack, mujoco, scipy; no rerun), one arm on the
@@ -13,38 +13,46 @@
 #   test      the client plus the vendor driver trossen-arm 1.11.0 and pytest, for the compose
 #             tests run from inside the network (the tests are mounted, not copied).
 #
-# The build context is docker/ (not the repository: no .venv sent to the daemon); the project
-# itself arrives as its wheel in the wheelhouse. Nothing is fetched from any index (--no-index),
-# so the only registry access is the base image: BASE_IMAGE defaults to the official image, and
-# docker/build-base-image.sh builds a local equivalent with debootstrap for registry-less hosts.
-# Works with the classic builder and BuildKit alike (no syntax directive, no RUN --mount).
+# The build context is the repository; .dockerignore lets in only the project's packages,
+# pyproject.toml, README.md and the few files of docker/ the stages copy. The `wheels` stage
+# builds every wheel the images install: from the package index (PyPI, or whatever the
+# PIP_INDEX_URL build argument names), or, when docker/build-wheelhouse.sh has filled
+# docker/wheelhouse/ on the host, from that alone with no index (for builders that cannot
+# reach one). BASE_IMAGE defaults to the official image; docker/build-base-image.sh builds a
+# local equivalent with debootstrap for hosts without a registry. Works with the classic
+# builder and BuildKit alike (no syntax directive, no RUN --mount).
 
 ARG BASE_IMAGE=python:3.11-slim-bookworm
 
-# --- virtual environments of the third-party wheels ------------------------------------------
-# The project's own wheel is installed last, in each final stage: a code change rebuilds one
-# small layer, not the venvs.
+# --- wheels: the third-party wheels of every image ------------------------------------------
+# Only pyproject.toml reaches this stage, so a code change never rebuilds it (nor the venvs).
 FROM ${BASE_IMAGE} AS wheels
-ENV PIP_NO_INDEX=1 \
-    PIP_FIND_LINKS=/wheelhouse \
-    PIP_NO_CACHE_DIR=1 \
+ARG PIP_INDEX_URL
+ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_ROOT_USER_ACTION=ignore \
     PYTHONDONTWRITEBYTECODE=1
-RUN python3 -m venv /opt/venv
-COPY wheelhouse/*.whl /wheelhouse/
-COPY wheelhouse/requirements/ /wheelhouse/requirements/
+RUN python3 -m venv /opt/build
+COPY pyproject.toml docker/requirements.py /src/
+RUN python3 /src/requirements.py /src/pyproject.toml /requirements
+# A README only, unless build-wheelhouse.sh filled it: then its wheels and no index.
+COPY docker/wheelhouse/ /wheelhouse/
+RUN set -eu; \
+    if ls /wheelhouse/*.whl >/dev/null 2>&1; then \
+        echo "wheels: from docker/wheelhouse/ only, no index"; \
+        export PIP_NO_INDEX=1 PIP_FIND_LINKS=/wheelhouse; \
+    fi; \
+    /opt/build/bin/pip wheel --wheel-dir /wheels -r /requirements/build.txt \
+        -r /requirements/emulator.txt -r /requirements/client.txt -r /requirements/test.txt; \
+    /opt/build/bin/pip install --no-index --find-links /wheels -r /requirements/build.txt
 
-FROM wheels AS emulator-deps
-RUN /opt/venv/bin/pip install -r /wheelhouse/requirements/emulator.txt
-
-FROM wheels AS client-deps
-# The `client` extra: scipy for the control design, MuJoCo for the arm model (client/arm/),
-# rerun-sdk for --rerun and for the viewer service.
-RUN /opt/venv/bin/pip install -r /wheelhouse/requirements/client.txt
-
-FROM client-deps AS test-deps
-RUN /opt/venv/bin/pip install -r /wheelhouse/requirements/test.txt
+# --- project: the project's own wheel, from the source ---------------------------------------
+FROM wheels AS project
+COPY README.md /src/
+COPY protocol/ /src/protocol/
+COPY emulator/ /src/emulator/
+COPY client/ /src/client/
+RUN /opt/build/bin/pip wheel --no-deps --no-build-isolation --wheel-dir /project /src
 
 # --- runtime: the base image, a non-root user, one venv, the project -------------------------
 FROM ${BASE_IMAGE} AS runtime
@@ -58,39 +66,54 @@ ENV PATH=/opt/venv/bin:$PATH \
     PIP_ROOT_USER_ACTION=ignore
 WORKDIR /home/inerve
 
+# Each image's venv of third-party wheels is a stage of its own, copied whole into the image:
+# the project's wheel is installed last, so a code change rebuilds one small layer.
+FROM wheels AS emulator-deps
+RUN python3 -m venv /opt/venv \
+    && /opt/venv/bin/pip install --no-index --find-links /wheels -r /requirements/emulator.txt
+
 FROM runtime AS emulator
 COPY --from=emulator-deps /opt/venv /opt/venv
-COPY wheelhouse/project/ /tmp/project/
+COPY --from=project /project/ /tmp/project/
 RUN pip install --no-deps /tmp/project/*.whl && rm -rf /tmp/project \
-    && pip check && python -c 'import emulator.server, mujoco, scipy'
-COPY emulator-entrypoint.sh /usr/local/bin/inerve-emulator-entrypoint
-COPY healthcheck.py /usr/local/bin/inerve-healthcheck
-RUN chmod 0755 /usr/local/bin/inerve-emulator-entrypoint /usr/local/bin/inerve-healthcheck
+    && pip check && inerve-emulator --help >/dev/null && inerve-lab --help >/dev/null
+COPY docker/emulator-entrypoint.sh /usr/local/bin/inerve-emulator-entrypoint
+RUN chmod 0755 /usr/local/bin/inerve-emulator-entrypoint
 ENV PLANT=wxai \
     CLOCK=realtime \
     LAB_PORT=50010
 USER inerve
 EXPOSE 50001/tcp 50000/udp 50010/tcp
-# The lab channel answers {"op": "status"} with ok: true once the daemon serves.
-HEALTHCHECK --interval=2s --timeout=3s --start-period=20s --retries=5 \
-    CMD ["python", "/usr/local/bin/inerve-healthcheck"]
+# Healthy once the daemon answers the lab's `status` (the token, if any, from
+# INERVE_LAB_TOKEN, which the lab command reads by itself).
+HEALTHCHECK --interval=2s --timeout=5s --start-period=20s --retries=5 \
+    CMD inerve-lab --lab-port "$LAB_PORT" --timeout 3 status || exit 1
 ENTRYPOINT ["/usr/local/bin/inerve-emulator-entrypoint"]
 CMD []
 
+FROM wheels AS client-deps
+# The `client` extra: scipy for the control design, MuJoCo for the arm model (client/arm/),
+# rerun-sdk for --rerun and for the viewer service.
+RUN python3 -m venv /opt/venv \
+    && /opt/venv/bin/pip install --no-index --find-links /wheels -r /requirements/client.txt
+
 FROM runtime AS client
 COPY --from=client-deps /opt/venv /opt/venv
-COPY wheelhouse/project/ /tmp/project/
+COPY --from=project /project/ /tmp/project/
 RUN pip install --no-deps /tmp/project/*.whl && rm -rf /tmp/project \
-    && pip check && python -c 'import client.__main__, scipy, mujoco, rerun'
+    && pip check && inerve-client --help >/dev/null && python -c 'import rerun, mujoco'
 USER inerve
 ENTRYPOINT []
-CMD ["python", "-m", "client", "--help"]
+CMD ["inerve-client", "--help"]
+
+FROM client-deps AS test-deps
+RUN /opt/venv/bin/pip install --no-index --find-links /wheels -r /requirements/test.txt
 
 FROM runtime AS test
 COPY --from=test-deps /opt/venv /opt/venv
-COPY wheelhouse/project/ /tmp/project/
+COPY --from=project /project/ /tmp/project/
 RUN pip install --no-deps /tmp/project/*.whl && rm -rf /tmp/project \
-    && pip check && python -c 'import client.__main__, emulator.server, trossen_arm, pytest'
+    && pip check && python -c 'import client.__main__, emulator.__main__, pytest'
 USER inerve
 WORKDIR /app
 ENTRYPOINT []

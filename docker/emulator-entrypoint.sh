@@ -12,6 +12,7 @@
 #   LATENCY_MS  delay, both directions (ms)       JITTER_MS  jitter, both directions (ms)
 #   LOSS_PCT    random loss, both directions (%)  LAB_PORT   lab port (default 50010)
 #   PAYLOAD_KG  mass at the tool (kg)             LOG_LEVEL  debug | info | warning | error
+#   LOG_FORMAT  text | json (default json: the container's stderr is not a terminal)
 #   ARM_IP      address to serve (default: this container's)
 #   EMULATOR_ARGS  more flags for the emulator, split at spaces (e.g. "--seed 3 --watchdog idle")
 #   INERVE_LAB_TOKEN  token every lab request must carry
@@ -30,6 +31,7 @@ else
     echo "emulator-entrypoint: INERVE_LAB_TOKEN is not set: the lab listens on loopback only" >&2
 fi
 [ -n "${LOG_LEVEL:-}" ] && set -- --log-level "$LOG_LEVEL" "$@"
+[ -n "${LOG_FORMAT:-}" ] && set -- --log-format "$LOG_FORMAT" "$@"
 [ -n "${PAYLOAD_KG:-}" ] && set -- --payload-kg "$PAYLOAD_KG" "$@"
 [ -n "${LOSS_PCT:-}" ] && set -- --loss-pct "$LOSS_PCT" "$@"
 [ -n "${JITTER_MS:-}" ] && set -- --jitter-ms "$JITTER_MS" "$@"

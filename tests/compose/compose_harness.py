@@ -1,14 +1,15 @@
 """The compose suite's harness: `docker compose` (or `docker-compose`) driven from the host.
 
 Every session brings up its own project (a unique `-p` name, its own lab token) from
-docker/compose.yaml, with the images built from docker/wheelhouse/ on BASE_IMAGE, and takes
-it down again — also when a test fails or the run is interrupted — sweeping whatever carries
-the project's label afterwards.
+docker/compose.yaml, with the images built from the checkout on BASE_IMAGE, and takes it down
+again — also when a test fails or the run is interrupted — sweeping whatever carries the
+project's label afterwards.
 
 Prerequisites, checked in order; a missing one skips the suite with a one-line reason, or
 fails it when INERVE_COMPOSE_REQUIRED=1 (as .ci/run sets, so CI cannot pass by skipping):
-the docker CLI, a reachable daemon, compose (the v2 plugin or docker-compose 1.29), and the
-wheelhouse. A wheelhouse older than the source is refreshed with docker/build-wheelhouse.sh.
+the docker CLI, a reachable daemon, compose (the v2 plugin or docker-compose 1.29). The images
+build their wheels from the package index, or from docker/wheelhouse/ when it holds any; such
+a wheelhouse older than pyproject.toml is refreshed first with docker/build-wheelhouse.sh.
 BASE_IMAGE: the environment's, else the local debootstrap image when it exists
 (docker/build-base-image.sh), else the Dockerfile's default (the official image, pulled).
 """
@@ -19,8 +20,10 @@ import contextlib
 import json
 import os
 import queue
+import random
 import secrets
 import shutil
+import socket
 import subprocess
 import threading
 import time
@@ -35,9 +38,10 @@ DOCKER = REPO / "docker"
 COMPOSE_FILE = DOCKER / "compose.yaml"
 WHEELHOUSE = DOCKER / "wheelhouse"
 LOCAL_BASE = "inerve/bookworm-python:local"
-SOURCES = ("protocol", "emulator", "client", "pyproject.toml")
 BUILD_TIMEOUT_S = 1500.0
 HEALTHY_TIMEOUT_S = 90.0
+# What the `published` profile binds on PUBLISH_IP: the controller's, the lab's, the viewer's.
+PUBLISHED_PORTS = (("tcp", 50001), ("udp", 50000), ("tcp", 50010), ("tcp", 9876), ("tcp", 9090))
 
 # Variables compose.yaml reads: the suite sets its own, never inherits a user's.
 STACK_VARIABLES = (
@@ -48,10 +52,13 @@ STACK_VARIABLES = (
     "LOSS_PCT",
     "PAYLOAD_KG",
     "LOG_LEVEL",
+    "LOG_FORMAT",
     "EMULATOR_ARGS",
     "WXAI_LATENCY_MS",
     "WXAI_JITTER_MS",
     "ARM_HOST",
+    "ARM_PLANT",
+    "PUBLISH_IP",
     "CLIENT_ARGS",
     "LAB_TOKEN",
     "IMAGE_TAG",
@@ -93,31 +100,45 @@ def compose_command() -> list[str]:
     raise AssertionError("unreachable")
 
 
-def newest_source_mtime() -> float:
-    newest = 0.0
-    for name in SOURCES:
-        path = REPO / name
-        files = [path] if path.is_file() else path.rglob("*")
-        for f in files:
-            if f.is_file() and "__pycache__" not in f.parts:
-                newest = max(newest, f.stat().st_mtime)
-    return newest
+def refresh_wheelhouse() -> None:
+    """A wheelhouse in use (it holds wheels) gets what pyproject.toml asks for since it was made.
 
-
-def ensure_wheelhouse() -> None:
-    """A wheelhouse with the project's current wheel (rebuilt when the source is newer)."""
-    project = sorted((WHEELHOUSE / "project").glob("inerve_hil-*.whl"))
-    deps = list(WHEELHOUSE.glob("*.whl"))
-    if project and deps and project[-1].stat().st_mtime >= newest_source_mtime():
+    The images install from it alone when it holds any wheel, so a dependency added since
+    would fail their build; without one they use the index and there is nothing to do.
+    """
+    if not any(WHEELHOUSE.glob("*.whl")):
         return
-    what = "is older than the source" if project and deps else "is empty"
+    built = WHEELHOUSE / ".built"
+    if built.exists() and built.stat().st_mtime >= (REPO / "pyproject.toml").stat().st_mtime:
+        return
     script = DOCKER / "build-wheelhouse.sh"
     done = subprocess.run(
         ["bash", str(script)], capture_output=True, text=True, timeout=900, check=False
     )
     if done.returncode != 0:
         tail = "; ".join(done.stderr.strip().splitlines()[-3:])
-        unavailable(f"docker/wheelhouse {what} and {script.name} failed: {tail}")
+        unavailable(
+            f"docker/wheelhouse is older than pyproject.toml and {script.name} failed: {tail}"
+        )
+
+
+def publish_address() -> str:
+    """A loopback address of this host with every port of the `published` profile free.
+
+    Not 127.0.0.1: an emulator or a viewer of the host may hold those ports there.
+    """
+    rng = random.Random()
+    for _ in range(200):
+        ip = f"127.{rng.randrange(200, 254)}.{rng.randrange(0, 256)}.{rng.randrange(2, 254)}"
+        try:
+            for kind, port in PUBLISHED_PORTS:
+                family = socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM
+                with socket.socket(socket.AF_INET, family) as s:
+                    s.bind((ip, port))
+        except OSError:
+            continue
+        return ip
+    raise RuntimeError("no loopback address with the published ports free")
 
 
 def base_image() -> str:
@@ -184,13 +205,18 @@ class Stack:
     token: str = field(default_factory=lambda: secrets.token_hex(16))
     base_image: str = LOCAL_BASE
     profiles: tuple[str, ...] = ("test",)
+    publish_ip: str = field(default_factory=publish_address)
     procs: list[subprocess.Popen[str]] = field(default_factory=list)
 
     @property
     def env(self) -> dict[str, str]:
         env = {k: v for k, v in os.environ.items() if k not in STACK_VARIABLES}
         env.update(
-            BASE_IMAGE=self.base_image, LAB_TOKEN=self.token, IMAGE_TAG="local", LOG_LEVEL="info"
+            BASE_IMAGE=self.base_image,
+            LAB_TOKEN=self.token,
+            IMAGE_TAG="local",
+            LOG_LEVEL="info",
+            PUBLISH_IP=self.publish_ip,
         )
         return env
 
@@ -205,9 +231,11 @@ class Stack:
         timeout_s: float = 300.0,
         check: bool = True,
         env: dict[str, str] | None = None,
+        profiles: tuple[str, ...] | None = None,
     ) -> subprocess.CompletedProcess[str]:
+        argv = self.argv(*args, profiles=profiles)
         done = subprocess.run(
-            self.argv(*args),
+            argv,
             capture_output=True,
             text=True,
             timeout=timeout_s,
@@ -217,7 +245,7 @@ class Stack:
         )
         if check and done.returncode != 0:
             raise AssertionError(
-                f"{' '.join(self.argv(*args))} exited {done.returncode}\n"
+                f"{' '.join(argv)} exited {done.returncode}\n"
                 f"--- stdout\n{done.stdout[-6000:]}\n--- stderr\n{done.stderr[-6000:]}"
             )
         return done
@@ -235,17 +263,21 @@ class Stack:
         self.procs.append(proc)
         return LineReader(proc)
 
-    def containers(self, service: str) -> list[str]:
-        ids = self.run("ps", "-q", service, check=False).stdout.split()
+    def containers(self, service: str, profiles: tuple[str, ...] | None = None) -> list[str]:
+        ids = self.run("ps", "-q", service, check=False, profiles=profiles).stdout.split()
         return [i for i in ids if i]
 
     def wait_healthy(
-        self, service: str, count: int = 1, timeout_s: float = HEALTHY_TIMEOUT_S
+        self,
+        service: str,
+        count: int = 1,
+        timeout_s: float = HEALTHY_TIMEOUT_S,
+        profiles: tuple[str, ...] | None = None,
     ) -> None:
         deadline = time.monotonic() + timeout_s
         states: dict[str, str] = {}
         while time.monotonic() < deadline:
-            ids = self.containers(service)
+            ids = self.containers(service, profiles)
             if ids:
                 out = subprocess.run(
                     ["docker", "inspect", "--format", "{{json .State}}", *ids],
@@ -261,7 +293,7 @@ class Stack:
                 if len(ids) == count and all(s == "healthy" for s in states.values()):
                     return
             time.sleep(0.5)
-        logs = self.run("logs", "--tail", "30", service, check=False)
+        logs = self.run("logs", "--tail", "30", service, check=False, profiles=profiles)
         raise AssertionError(
             f"{service}: {count} healthy container(s) expected within {timeout_s} s, got {states}\n"
             f"{logs.stdout[-4000:]}{logs.stderr[-2000:]}"
@@ -282,7 +314,7 @@ class Stack:
                     "--remove-orphans",
                     "--timeout",
                     "5",
-                    profiles=("test", "arms", "rerun"),
+                    profiles=("test", "arms", "rerun", "published"),
                 ),
                 capture_output=True,
                 timeout=120,
@@ -312,7 +344,7 @@ class Stack:
 def stack_up(services: tuple[str, ...] = ("emulator", "wxai")) -> Iterator[Stack]:
     """Build the images, start `services` (waiting for their health checks), yield, take down."""
     command = compose_command()
-    ensure_wheelhouse()
+    refresh_wheelhouse()
     stack = Stack(command, base_image=base_image())
     try:
         stack.run("build", timeout_s=BUILD_TIMEOUT_S)

@@ -3,18 +3,27 @@
 One project per module (see the `stack` fixture and compose_harness.py): `emulator` (the
 lesson's double integrator, virtual clock) and `wxai` (the MuJoCo arm, realtime) are up and
 healthy before the first test, and everything is taken down after the last — also on failure.
+The `published` profile's `arm` and `viewer` come up last, on a loopback address of their own.
 """
 
 from __future__ import annotations
 
 import json
 import re
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
 from pathlib import Path
 
 import pytest
 from compose_harness import Stack
 
 pytestmark = [pytest.mark.compose, pytest.mark.slow, pytest.mark.timeout(1800)]
+
+PUBLISHED = ("test", "published")
+BIN = Path(sys.executable).parent  # the host's venv: its inerve-lab
 
 LESSON = {  # R: (K, settle_s, peak_u, critical_delay_ms), as printed in the lesson
     0.25: ((38.2, 8.9), 1.05, 1.9, 120),
@@ -124,3 +133,57 @@ def test_scaled_emulators_each_serve_an_arm(stack: Stack) -> None:
     assert done.returncode == 0, f"{done.stdout}\n{done.stderr}"
     summary = done.stdout.strip().splitlines()[-1]
     assert "passed" in summary and "skipped" not in summary, summary
+
+
+@pytest.fixture(scope="module")
+def published(stack: Stack) -> str:
+    """Profile `published` up (`arm` healthy, `viewer` started); its PUBLISH_IP."""
+    stack.run("up", "-d", "arm", "viewer", profiles=PUBLISHED, timeout_s=300)
+    stack.wait_healthy("arm", profiles=PUBLISHED)
+    return stack.publish_ip
+
+
+def test_published_ports_reach_the_arm_lab_and_viewer_from_the_host(
+    stack: Stack, published: str
+) -> None:
+    """What Docker Desktop users get: the arm's lab and the viewer on the host's address."""
+    lab = subprocess.run(
+        [str(BIN / "inerve-lab"), "--lab-host", published, "--lab-token", stack.token, "status"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert lab.returncode == 0, lab.stderr
+    assert lab.stdout.startswith("emulator  realtime clock"), lab.stdout
+    # The viewer's web server is not health-checked: connection refused until it listens.
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            with urllib.request.urlopen(f"http://{published}:9090/", timeout=5) as page:
+                assert page.status == 200 and b"<html" in page.read().lower()
+                break
+        except OSError as exc:
+            assert time.monotonic() < deadline, f"web viewer on {published}:9090: {exc}"
+            time.sleep(0.5)
+    with socket.create_connection((published, 9876), timeout=10):
+        pass  # the gRPC proxy clients send to (rerun+http://PUBLISH_IP:9876/proxy)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="through published ports the driver's datagrams arrive from Docker's proxy, not from "
+    "the endpoint its handshake names, and the emulator drops them (udp_foreign)",
+)
+def test_vendor_driver_on_the_host_drives_the_published_arm(published: str) -> None:
+    """`ip_address:=127.0.0.1` for ROS 2, LeRobot or the vendor's demos on a Docker Desktop."""
+    ta = pytest.importorskip("trossen_arm")
+    driver = ta.TrossenArmDriver()
+    try:
+        driver.configure(
+            ta.Model.wxai_v0, ta.StandardEndEffector.wxai_v0_follower, published, True, 5.0
+        )
+        assert driver.get_is_configured()
+        assert len(driver.get_arm_positions()) == 6
+    finally:
+        driver.cleanup()
