@@ -15,7 +15,7 @@
 #
 # The build context is the repository; .dockerignore lets in only the project's packages,
 # pyproject.toml, README.md and the few files of docker/ the stages copy. The `wheels` stage
-# builds every wheel the images install: from the package index (PyPI, or whatever the
+# builds every wheel the images install: from the package index (PyPI, or the mirror the
 # PIP_INDEX_URL build argument names), or, when docker/build-wheelhouse.sh has filled
 # docker/wheelhouse/ on the host, from that alone with no index (for builders that cannot
 # reach one). BASE_IMAGE defaults to the official image; docker/build-base-image.sh builds a
@@ -27,7 +27,9 @@ ARG BASE_IMAGE=python:3.11-slim-bookworm
 # --- wheels: the third-party wheels of every image ------------------------------------------
 # Only pyproject.toml reaches this stage, so a code change never rebuilds it (nor the venvs).
 FROM ${BASE_IMAGE} AS wheels
+# A mirror instead of PyPI: --build-arg PIP_INDEX_URL=... (and PIP_TRUSTED_HOST for http).
 ARG PIP_INDEX_URL
+ARG PIP_TRUSTED_HOST
 ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_ROOT_USER_ACTION=ignore \
