@@ -108,8 +108,9 @@ services:
     command: rerun --serve-web --bind 0.0.0.0 --port 9876 --web-viewer-port 9090
 
   # --- published: ports on the host ---------------------------------------------------------
-  # Published ports need a network with a gateway, so these two sit on `published` alone (the
-  # others stay internal). Bound to PUBLISH_IP (default 127.0.0.1: this host only).
+  # Published ports need a network with a gateway, `published` (the others stay internal).
+  # The arm sits on it alone (it serves the one address it finds); the viewer on both, so the
+  # `client` container can stream to it too. Bound to PUBLISH_IP (default 127.0.0.1).
   arm:
     <<: *emulator
     profiles: [published]
@@ -136,8 +137,9 @@ services:
       <<: *build
       target: client
     profiles: [published]
-    networks: [published]
-    # Clients on the host: --rerun connect:rerun+http://127.0.0.1:9876/proxy; browser:
+    networks: [default, published]
+    # Clients: --rerun connect:rerun+http://viewer:9876/proxy in the network,
+    # rerun+http://127.0.0.1:9876/proxy on the host; browser:
     # http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy
     command: rerun --serve-web --bind 0.0.0.0 --port 9876 --web-viewer-port 9090
     ports:
