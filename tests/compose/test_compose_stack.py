@@ -168,6 +168,9 @@ def test_published_ports_reach_the_arm_lab_and_viewer_from_the_host(
             time.sleep(0.5)
     with socket.create_connection((published, 9876), timeout=10):
         pass  # the gRPC proxy clients send to (rerun+http://PUBLISH_IP:9876/proxy)
+    # ... and the project's containers reach the same proxy by name, on the internal network.
+    probe = "import socket; socket.create_connection(('viewer', 9876), 10).close()"
+    stack.run("run", "--rm", "-T", "--no-deps", "test", "python", "-c", probe, timeout_s=120)
 
 
 @pytest.mark.xfail(
