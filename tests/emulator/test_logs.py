@@ -15,6 +15,7 @@ import time
 import pytest
 
 from emulator.io.logs import JsonFormatter, TextFormatter, configure_logging, default_log_format
+from emulator.lab import LabConnection
 from protocol.ports import free_port
 from tests.conftest import fresh_loopback
 
@@ -113,6 +114,7 @@ def test_configure_logging_refuses_an_unknown_format() -> None:
 @pytest.mark.parametrize("fmt", ["text", "json"])
 async def test_daemon_logs_in_the_format_given_on_its_command_line(fmt: str) -> None:
     """`python -m emulator --log-format ...`: the start line, then a clean stop on SIGTERM."""
+    lab_port = free_port()
     process = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
@@ -124,7 +126,7 @@ async def test_daemon_logs_in_the_format_given_on_its_command_line(fmt: str) -> 
         "--arm-ip",
         fresh_loopback(),
         "--lab-port",
-        str(free_port()),
+        str(lab_port),
         "--log-format",
         fmt,
         stderr=asyncio.subprocess.PIPE,
@@ -133,6 +135,8 @@ async def test_daemon_logs_in_the_format_given_on_its_command_line(fmt: str) -> 
     try:
         async with asyncio.timeout(30.0):
             first = (await process.stderr.readline()).decode().rstrip("\n")
+            # A lab reply: the daemon's loop runs, so its signal handlers are in place.
+            await asyncio.to_thread(lab_status, lab_port)
             process.send_signal(signal.SIGTERM)
             rest = (await process.stderr.read()).decode()
             assert await process.wait() == 0, rest
@@ -140,9 +144,21 @@ async def test_daemon_logs_in_the_format_given_on_its_command_line(fmt: str) -> 
         if process.returncode is None:
             process.kill()
             await process.wait()
+    last = rest.splitlines()[-1]
     if fmt == "text":
         m = TEXT_LINE.match(first)
         assert m and m["level"] == "INFO" and m["msg"].startswith("serving 1 arm(s)"), first
+        m = TEXT_LINE.match(last)
+        assert m and m["msg"] == "stopping", last
     else:
         entry = json.loads(first)
         assert entry["event"] == "start" and entry["msg"].startswith("serving 1 arm(s)"), first
+        assert json.loads(last)["event"] == "stop", last
+
+
+def lab_status(port: int) -> None:
+    lab = LabConnection("127.0.0.1", port, None, timeout_s=10.0)
+    try:
+        lab.call("status")
+    finally:
+        lab.close()
