@@ -25,7 +25,12 @@
 ARG BASE_IMAGE=python:3.11-slim-bookworm
 
 # --- wheels: the third-party wheels of every image ------------------------------------------
-# Only pyproject.toml reaches this stage, so a code change never rebuilds it (nor the venvs).
+# Only the requirement lists reach this stage, so neither a code change nor an edit of
+# pyproject.toml that leaves them alone (a dev tool, a linter setting) rebuilds it or the venvs.
+FROM ${BASE_IMAGE} AS requirements
+COPY pyproject.toml docker/requirements.py /src/
+RUN python3 /src/requirements.py /src/pyproject.toml /requirements
+
 FROM ${BASE_IMAGE} AS wheels
 # A mirror instead of PyPI: --build-arg PIP_INDEX_URL=... (and PIP_TRUSTED_HOST for http).
 ARG PIP_INDEX_URL
@@ -35,8 +40,7 @@ ENV PIP_NO_CACHE_DIR=1 \
     PIP_ROOT_USER_ACTION=ignore \
     PYTHONDONTWRITEBYTECODE=1
 RUN python3 -m venv /opt/build
-COPY pyproject.toml docker/requirements.py /src/
-RUN python3 /src/requirements.py /src/pyproject.toml /requirements
+COPY --from=requirements /requirements/ /requirements/
 # A README only, unless build-wheelhouse.sh filled it: then its wheels and no index.
 COPY docker/wheelhouse/ /wheelhouse/
 RUN set -eu; \
@@ -50,7 +54,7 @@ RUN set -eu; \
 
 # --- project: the project's own wheel, from the source ---------------------------------------
 FROM wheels AS project
-COPY README.md /src/
+COPY pyproject.toml README.md /src/
 COPY protocol/ /src/protocol/
 COPY emulator/ /src/emulator/
 COPY client/ /src/client/
