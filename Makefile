@@ -1,25 +1,39 @@
 # Two commands matter: `make demo` and `make test`. Both build the virtual environment first.
+#
+# PYTHON is the interpreter the environments are built with: a name on PATH or a path
+# (`make test PYTHON=python3.12`, `PYTHON=/opt/py/bin/python3.13`). A pyenv version that is
+# installed but not selected (its shim answers "command not found") is found by name under
+# `pyenv root`. Any PYTHON but the default gets its own environments, named for its version
+# (.venv-py3.12, .venv-py3.12-driver-1.9, ...), so the versions do not overwrite each other.
 PYTHON ?= python3
-VENV ?= .venv
+PYTHON_EXE := $(shell p='$(PYTHON)'; "$$p" -c 'import sys; print(sys.executable)' 2>/dev/null \
+	|| ls -d "$$(pyenv root 2>/dev/null)"/versions/*/bin/"$$p" 2>/dev/null | sort -V | tail -n 1)
+ifeq ($(PYTHON_EXE),)
+$(error PYTHON=$(PYTHON): no such interpreter (a name on PATH, a path, or an installed pyenv version's pythonX.Y))
+endif
+PYTHON_VERSION = $(shell $(PYTHON_EXE) -c 'import sys; print("%d.%d" % sys.version_info[:2])')
+VENV ?= $(if $(filter python3,$(PYTHON)),.venv,.venv-py$(PYTHON_VERSION))
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-arm test lint bench soak fuzz clean driver-venvs
+.PHONY: demo demo-arm test test-fast lint bench soak fuzz clean driver-venvs
 
 # The vendor driver of older firmware lines, one environment each (a Python environment holds
 # one trossen_arm), for the interop battery against --firmware-version 1.9 / 1.10. x86_64 only.
+# Each is named for the environment that runs the tests ($(VENV)-driver-1.9), which is where
+# tests/interop/test_vendor_driver.py looks.
 ARCH := $(shell uname -m)
-DRIVER_VENVS := $(if $(filter x86_64,$(ARCH)),.venv-driver-1.9/.installed .venv-driver-1.10/.installed)
+DRIVER_VENVS := $(if $(filter x86_64,$(ARCH)),$(VENV)-driver-1.9/.installed $(VENV)-driver-1.10/.installed)
 
-.venv-driver-%/.installed:
-	$(PYTHON) -m venv .venv-driver-$*
-	.venv-driver-$*/bin/python -m pip install --quiet 'trossen-arm==$(if $(filter 1.9,$*),1.9.3,$*.0)'
+$(VENV)-driver-%/.installed:
+	$(PYTHON_EXE) -m venv $(VENV)-driver-$*
+	$(VENV)-driver-$*/bin/python -m pip install --quiet 'trossen-arm==$(if $(filter 1.9,$*),1.9.3,$*.0)'
 	touch $@
 
 driver-venvs: $(DRIVER_VENVS)
 
 $(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
+	$(PYTHON_EXE) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
@@ -32,6 +46,14 @@ demo-arm: $(STAMP)
 
 test: $(STAMP) $(DRIVER_VENVS)
 	$(PY) -m pytest
+
+# The subset CI runs on each Python but the one it runs everything on: the codecs, the
+# emulator, the vendor-driver battery and the lesson in virtual time.
+FAST_TESTS := tests/protocol tests/emulator tests/interop/test_vendor_driver.py \
+	tests/client/test_sweep.py tests/client/test_lesson_double_integrator.py
+
+test-fast: $(STAMP) $(DRIVER_VENVS)
+	$(PY) -m pytest $(FAST_TESTS)
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
@@ -48,7 +70,7 @@ fuzz: $(STAMP)
 	$(PY) -m soak --only fuzz engine
 
 clean:
-	rm -rf $(VENV) .venv-driver-* bench/.venv-sim .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(VENV)-driver-* bench/.venv-sim .pytest_cache .mypy_cache .ruff_cache
 
 # --- docker: wheelhouse, images, compose stack and tests; see docker/README.md -----
 # BASE_IMAGE (environment or `make ... BASE_IMAGE=tag`) is the images' base; unset, the

@@ -46,7 +46,7 @@ async def _measure(opts: Options) -> list[Row]:
             try:
                 await drive_for(ips[:n], warm_s)
                 warm = "complete"
-            except (TimeoutError, ConnectionError, OSError, RuntimeError) as exc:
+            except (asyncio.TimeoutError, ConnectionError, OSError, RuntimeError) as exc:
                 # An overloaded host: the daemon's loop fell behind; its footprint still counts.
                 warm = f"incomplete: {type(exc).__name__} {exc}".strip()
             kb = memory_kb(d.pid)

@@ -140,7 +140,7 @@ async def child(
     try:
         try:
             await asyncio.wait_for(started, START_TIMEOUT_S)
-        except (TimeoutError, RuntimeError) as exc:
+        except (asyncio.TimeoutError, RuntimeError) as exc:
             raise RuntimeError(f"{exc or 'timed out'}: {c.describe()}") from None
         yield c
     finally:
@@ -150,7 +150,7 @@ async def child(
                 proc.send_signal(signal.SIGINT)
             try:
                 await asyncio.wait_for(proc.wait(), stop_timeout_s)
-            except TimeoutError:
+            except asyncio.TimeoutError:
                 proc.kill()  # our own child, by its pid
                 await proc.wait()
         for task in c.readers:

@@ -129,7 +129,7 @@ async def profile(kind: str, arms: int, seconds: float, rate: int, top: int) -> 
         busy = (_cpu(d.pid) - cpu0) / (time.monotonic() - t0)
         try:
             _, err = await asyncio.wait_for(spy.communicate(), 30.0)
-        except TimeoutError:
+        except asyncio.TimeoutError:
             spy.kill()  # our own child, by its pid
             await spy.wait()
             raise

@@ -130,7 +130,7 @@ async def _measure_step(plant: str, ips: list[str], seconds: float, pin: bool) -
             try:
                 for ip in ips:
                     drivers.append(await connect_holding(ip))
-            except (TimeoutError, ConnectionLost, OSError) as exc:
+            except (asyncio.TimeoutError, ConnectionLost, OSError) as exc:
                 raise Overloaded(
                     f"a client could not connect ({len(drivers)}/{n} had): "
                     f"{type(exc).__name__} {exc}"
@@ -149,7 +149,7 @@ async def _measure_step(plant: str, ips: list[str], seconds: float, pin: bool) -
                 s0 = time.monotonic()
                 await asyncio.wait_for(lab.status(arm=0), LAB_TIMEOUT_S)
                 lab_s = time.monotonic() - s0
-            except TimeoutError:
+            except asyncio.TimeoutError:
                 raise Overloaded(f"the lab did not answer within {LAB_TIMEOUT_S:g} s") from None
         finally:
             stop.set()

@@ -88,7 +88,7 @@ async def daemon(plant: str = "wxai") -> AsyncIterator[int]:
             proc.send_signal(signal.SIGINT)
             try:
                 await asyncio.wait_for(proc.wait(), STOP_TIMEOUT_S)
-            except TimeoutError:
+            except asyncio.TimeoutError:
                 proc.kill()  # our own child, by its pid
                 await proc.wait()
         with contextlib.suppress(Exception):
@@ -328,7 +328,7 @@ async def baseline_phase(name: str, seconds: float) -> Row:
     )
     try:
         out, _ = await asyncio.wait_for(proc.communicate(), seconds + START_TIMEOUT_S)
-    except TimeoutError:
+    except asyncio.TimeoutError:
         proc.kill()  # our own child, by its pid
         await proc.wait()
         raise

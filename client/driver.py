@@ -277,7 +277,7 @@ class ArmDriver:
         self._arrived.clear()
         try:
             await asyncio.wait_for(self._arrived.wait(), timeout_s or self.timeout_s)
-        except TimeoutError:
+        except asyncio.TimeoutError:
             raise ConnectionLost(
                 f"no output from {self.host} for {timeout_s or self.timeout_s} s"
             ) from None

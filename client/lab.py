@@ -12,6 +12,7 @@ import contextlib
 import itertools
 from typing import Any
 
+from protocol.compat import timeout
 from protocol.lab import LAB_PORT, ImpairmentSpec, LabStream, pack
 
 
@@ -109,8 +110,8 @@ class LabClient:
         return await self.call("watchdog", action=action, timeout_ms=timeout_ms, arm=arm)
 
     async def next_event(self, type_: str | None = None, timeout_s: float = 5.0) -> dict[str, Any]:
-        """The next subscription sample (of `type_`, others are discarded), or TimeoutError."""
-        async with asyncio.timeout(timeout_s):
+        """The next subscription sample (of `type_`, others are discarded), or asyncio.TimeoutError."""
+        async with timeout(timeout_s):
             while True:
                 event = await self.events.get()
                 if type_ is None or event.get("type") == type_:

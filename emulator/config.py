@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import os
-import tomllib
+from protocol.compat import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any

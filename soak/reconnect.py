@@ -101,7 +101,7 @@ class ResilientHold:
                 self._driver = await self._connect()
                 self._driver.poll()
                 first = await self._driver.wait_output(1.0)
-            except (OSError, RuntimeError, TimeoutError) as exc:
+            except (OSError, RuntimeError, asyncio.TimeoutError) as exc:
                 await self._drop()
                 if attempts == 1 or attempts % 20 == 0:
                     self.log.append(f"attempt {attempts}: {type(exc).__name__}: {exc}")

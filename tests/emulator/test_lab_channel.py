@@ -17,6 +17,7 @@ from client.driver import ArmDriver
 from client.lab import LabClient, LabError
 from emulator.config import TOKEN_ENV, load
 from emulator.core.timing import LoopTiming
+from protocol.compat import timeout
 from protocol.lab import MAX_LAB_MESSAGE
 from protocol.ports import free_port
 from protocol.wire import Mode
@@ -31,7 +32,7 @@ async def exchange(address: tuple[str, int], data: bytes, replies: int = 1) -> l
     out: list[Any] = []
     try:
         writer.write(data)
-        async with asyncio.timeout(5.0):
+        async with timeout(5.0):
             await writer.drain()
             while len(out) < replies and (chunk := await reader.read(65536)):
                 unpacker.feed(chunk)

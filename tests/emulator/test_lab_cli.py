@@ -16,6 +16,7 @@ from lockstep import address, daemon, poll_until
 from client.lab import LabClient
 from emulator.config import TOKEN_ENV
 from emulator.io import Daemon
+from protocol.compat import timeout
 
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")
 
@@ -36,7 +37,7 @@ async def lab_cli(
         stderr=asyncio.subprocess.PIPE,
         env={**os.environ, **(env or {})},
     )
-    async with asyncio.timeout(20.0):
+    async with timeout(20.0):
         out, err = await process.communicate()
     assert process.returncode is not None
     return process.returncode, out.decode(), err.decode()

@@ -130,7 +130,7 @@ async def _closed_within(reader: asyncio.StreamReader, seconds: float) -> float 
     t0 = time.monotonic()
     try:
         data = await asyncio.wait_for(reader.read(65536), seconds)
-    except TimeoutError:
+    except asyncio.TimeoutError:
         return None
     except ConnectionResetError:
         return time.monotonic() - t0

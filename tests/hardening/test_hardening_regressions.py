@@ -101,7 +101,7 @@ def test_reboot_and_lab_reset_restore_the_plant() -> None:
 async def _closed_within(reader: asyncio.StreamReader, seconds: float) -> bool:
     try:
         return await asyncio.wait_for(reader.read(65536), seconds) == b""
-    except TimeoutError:
+    except asyncio.TimeoutError:
         return False
     except ConnectionResetError:
         return True

@@ -15,6 +15,7 @@ import json
 import math
 import struct
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -425,10 +426,12 @@ REPO = Path(__file__).resolve().parents[2]
 def test_battery_against_an_older_firmware_with_its_driver(
     start_emulator: Callable[..., Emulator], line: str
 ) -> None:
-    """The same battery with the 1.9 / 1.10 driver, each in its own environment
-    (`make test` builds `.venv-driver-1.9` and `.venv-driver-1.10`), against
+    """The same battery with the 1.9 / 1.10 driver, each in its own environment named for the
+    one running the tests (`make test` builds `.venv-driver-1.9` and `.venv-driver-1.10`
+    beside `.venv`; `make test PYTHON=python3.12`, `.venv-py3.12-driver-1.9` ...), against
     `--firmware-version 1.9` / `1.10`."""
-    python = REPO / f".venv-driver-{line}" / "bin" / "python"
+    venv = Path(sys.prefix).name if sys.prefix != sys.base_prefix else ".venv"
+    python = REPO / f"{venv}-driver-{line}" / "bin" / "python"
     if not python.exists():
         pytest.skip(f"{python.parent.parent.name} not built (make driver-venvs; x86_64 only)")
     emu = start_emulator("--firmware-version", line)

@@ -25,7 +25,7 @@ import time
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
+from datetime import datetime, timezone
 from importlib.metadata import version
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -634,7 +634,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         args.out = args.out.with_suffix(".failed.json")
     doc = {
         "driver": f"trossen_arm {version('trossen_arm')}",
-        "captured": datetime.now(UTC).date().isoformat(),
+        "captured": datetime.now(timezone.utc).date().isoformat(),
         "generator": "python -m tests.vectors.capture",
         "steps": session.commanded,
         "records": records,

@@ -56,7 +56,7 @@ async def main(host: str, wait_loss_s: float, wait_back_s: float) -> int:
             await stream(driver, 1)
         say(f"FAIL: outputs from {ip} never stopped in {wait_loss_s} s")
         return 1
-    except (ConnectionLost, TimeoutError, ConnectionError) as exc:
+    except (ConnectionLost, asyncio.TimeoutError, ConnectionError) as exc:
         say(f"LOST {type(exc).__name__}: {exc}")
     finally:
         await driver.close()
@@ -67,7 +67,7 @@ async def main(host: str, wait_loss_s: float, wait_back_s: float) -> int:
         attempts += 1
         try:
             driver, ip = await connect(host)
-        except (ConnectionLost, TimeoutError, OSError) as exc:  # refused, unresolvable, silent
+        except (ConnectionLost, asyncio.TimeoutError, OSError) as exc:  # refused, unresolvable, silent
             last = exc
             await asyncio.sleep(0.25)
             continue
