@@ -110,7 +110,7 @@ class LabClient:
         return await self.call("watchdog", action=action, timeout_ms=timeout_ms, arm=arm)
 
     async def next_event(self, type_: str | None = None, timeout_s: float = 5.0) -> dict[str, Any]:
-        """The next subscription sample (of `type_`, others are discarded), or asyncio.TimeoutError."""
+        """The next subscription sample of `type_` (others are dropped), or asyncio.TimeoutError."""
         async with timeout(timeout_s):
             while True:
                 event = await self.events.get()

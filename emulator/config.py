@@ -10,11 +10,11 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import os
-from protocol.compat import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from protocol.compat import tomllib
 from protocol.errors import ProtocolError
 from protocol.lab import DISTRIBUTIONS, LAB_PORT, ImpairmentSpec
 from protocol.wire import FirmwareVersion

@@ -8,8 +8,9 @@ caller imports the name from here and is the same code on every version.
 import sys
 
 if sys.version_info >= (3, 11):
-    import tomllib
     from asyncio import timeout
+
+    import tomllib
 else:
     import tomli as tomllib
     from async_timeout import timeout

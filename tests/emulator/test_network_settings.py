@@ -36,7 +36,7 @@ async def answers(ip: str) -> bool:
     try:
         driver = ArmDriver(ip, timeout_s=1.0)
         await driver.connect()
-    except (OSError, asyncio.TimeoutError):  # noqa: UP041 (distinct on Python 3.10)
+    except (OSError, asyncio.TimeoutError):  # not the builtin TimeoutError on Python 3.10
         return False
     await driver.close()
     return True

@@ -67,7 +67,7 @@ async def main(host: str, wait_loss_s: float, wait_back_s: float) -> int:
         attempts += 1
         try:
             driver, ip = await connect(host)
-        except (ConnectionLost, asyncio.TimeoutError, OSError) as exc:  # refused, unresolvable, silent
+        except (ConnectionLost, asyncio.TimeoutError, OSError) as exc:  # refused, no DNS, silent
             last = exc
             await asyncio.sleep(0.25)
             continue
