@@ -11,6 +11,9 @@ PYTHON_EXE := $(shell p='$(PYTHON)'; "$$p" -c 'import sys; print(sys.executable)
 ifeq ($(PYTHON_EXE),)
 $(error PYTHON=$(PYTHON): no such interpreter (a name on PATH, a path, or an installed pyenv version's pythonX.Y))
 endif
+# Not passed on to the scripts the recipes run (docker/build-wheelhouse.sh picks its own):
+# a name such as python3.10 may be runnable only through the resolution above.
+unexport PYTHON
 PYTHON_VERSION = $(shell $(PYTHON_EXE) -c 'import sys; print("%d.%d" % sys.version_info[:2])')
 VENV ?= $(if $(filter python3,$(PYTHON)),.venv,.venv-py$(PYTHON_VERSION))
 PY := $(VENV)/bin/python
