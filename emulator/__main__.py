@@ -13,12 +13,15 @@ import logging
 import signal
 import sys
 
+from protocol.settings import EXIT_USAGE, ConfigError
+
 from .config import DaemonConfig, load
-from .io.daemon import Daemon
 from .io.logs import configure_logging
 
 
 async def serve(config: DaemonConfig) -> None:
+    from .io.daemon import Daemon  # here, not above: a refused setting answers before MuJoCo loads
+
     daemon = Daemon(config)
     await daemon.start()
     stop = asyncio.Event()
@@ -31,7 +34,11 @@ async def serve(config: DaemonConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    config = load(argv)
+    try:
+        config = load(argv)
+    except ConfigError as exc:  # before anything starts: one line, the usage status
+        print(f"inerve-emulator: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     configure_logging(config.log_level)
     try:
         asyncio.run(serve(config))
