@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import re
 import sys
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 # The vendor driver has Linux x86_64 wheels only: elsewhere (an arm64 Docker Desktop) the test
 # image goes without it, and the emulator and client images are unaffected.

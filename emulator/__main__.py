@@ -23,11 +23,11 @@ async def serve(config: DaemonConfig) -> None:
     from .io.daemon import Daemon  # here, not above: a refused setting answers before MuJoCo loads
 
     daemon = Daemon(config)
-    await daemon.start()
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
+    for sig in (signal.SIGINT, signal.SIGTERM):  # before "serving" is logged: a supervisor
+        loop.add_signal_handler(sig, stop.set)  # may signal as soon as it reads that line
+    await daemon.start()
     await stop.wait()
     logging.getLogger("emulator").info("stopping", extra={"event": "stop"})
     await daemon.stop()

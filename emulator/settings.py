@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import ipaddress
 import re
-import tomllib
 from pathlib import Path
 from typing import Any
 
+from protocol.compat import tomllib
 from protocol.description import end_effector_names
 from protocol.lab import LAB_PORT as DEFAULT_LAB_PORT
 from protocol.settings import (

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import tomllib
 from importlib.metadata import entry_points
 from pathlib import Path
 
 import pytest
+
+from protocol.compat import tomllib
 
 SCRIPTS = {
     "inerve-emulator": "emulator.__main__:main",

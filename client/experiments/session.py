@@ -72,7 +72,7 @@ async def probe_lab(
     try:
         await asyncio.wait_for(lab.connect(), timeout_s)
         await asyncio.wait_for(lab.status(), timeout_s)
-    except (OSError, TimeoutError, RuntimeError):
+    except (OSError, asyncio.TimeoutError, RuntimeError):
         await lab.close()
         return None
     return lab

@@ -16,6 +16,7 @@ import pytest
 
 from emulator.io.logs import JsonFormatter, TextFormatter, configure_logging, default_log_format
 from emulator.lab import LabConnection
+from protocol.compat import timeout
 from protocol.ports import free_port
 from tests.conftest import fresh_loopback
 
@@ -133,7 +134,7 @@ async def test_daemon_logs_in_the_format_given_on_its_command_line(fmt: str) -> 
     )
     assert process.stderr is not None
     try:
-        async with asyncio.timeout(30.0):
+        async with timeout(30.0):
             first = (await process.stderr.readline()).decode().rstrip("\n")
             # A lab reply: the daemon's loop runs, so its signal handlers are in place.
             await asyncio.to_thread(lab_status, lab_port)

@@ -37,6 +37,16 @@ from protocol.ports import controller_ports_free, free_port
 from protocol.wire import TCP_PORT
 
 REPO = Path(__file__).resolve().parents[2]
+
+
+def older_driver_python(line: str) -> Path:
+    """The interpreter of the older vendor driver `line` ("1.9", "1.10"), whose environment is
+    named for the one running the tests: `.venv-driver-1.10` beside `.venv`,
+    `.venv-py3.12-driver-1.10` beside `.venv-py3.12` (the Makefile builds them)."""
+    venv = Path(sys.prefix).name if sys.prefix != sys.base_prefix else ".venv"
+    return REPO / f"{venv}-driver-{line}" / "bin" / "python"
+
+
 START_TIMEOUT_S = 20.0
 """Importing MuJoCo and building the model takes a second or two on a cold cache."""
 STOP_TIMEOUT_S = 1.0

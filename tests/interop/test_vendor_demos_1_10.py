@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from interop_harness import REPO, Emulator
+from interop_harness import Emulator, older_driver_python
 
 pytest.importorskip(
     "trossen_arm", reason="vendor driver trossen_arm not importable (no wheel for this platform)"
@@ -25,7 +25,7 @@ from test_vendor_demos import start_two
 
 pytestmark = pytest.mark.interop
 
-PYTHON = REPO / ".venv-driver-1.10" / "bin" / "python"
+PYTHON = older_driver_python("1.10")
 SCRIPT = str(Path(__file__).with_name("demos_run.py"))
 FIRMWARE = "1.10.0"
 
@@ -54,7 +54,7 @@ DEMOS = [
 @pytest.mark.parametrize("name", DEMOS)
 def test_demo_with_the_1_10_driver(start_emulator: Callable[..., Emulator], name: str) -> None:
     if not PYTHON.exists():
-        pytest.skip(".venv-driver-1.10 not built (make driver-venvs; x86_64 only)")
+        pytest.skip(f"{PYTHON.parent.parent.name} not built (make driver-venvs; x86_64 only)")
     flags = ("--firmware-version", "1.10")
     if name == "configure_cleanup":
         emu = start_two(start_emulator, *flags)

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from interop_harness import Arm, Emulator, wait_until
+from interop_harness import Arm, Emulator, older_driver_python, wait_until
 
 from protocol.description import ArmDescription, standard_wxai_v0
 
@@ -418,17 +418,15 @@ def _driver_minor() -> tuple[int, int]:
     return int(major), int(minor)
 
 
-REPO = Path(__file__).resolve().parents[2]
-
-
 @pytest.mark.parametrize("line", ["1.9", "1.10"])
 def test_battery_against_an_older_firmware_with_its_driver(
     start_emulator: Callable[..., Emulator], line: str
 ) -> None:
     """The same battery with the 1.9 / 1.10 driver, each in its own environment
-    (`make test` builds `.venv-driver-1.9` and `.venv-driver-1.10`), against
+    (`make test` builds `.venv-driver-1.9` and `.venv-driver-1.10`, or for another Python
+    `.venv-py3.X-driver-1.9` ...; see `older_driver_python`), against
     `--firmware-version 1.9` / `1.10`."""
-    python = REPO / f".venv-driver-{line}" / "bin" / "python"
+    python = older_driver_python(line)
     if not python.exists():
         pytest.skip(f"{python.parent.parent.name} not built (make driver-venvs; x86_64 only)")
     emu = start_emulator("--firmware-version", line)
