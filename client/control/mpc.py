@@ -201,8 +201,7 @@ def first_move_gain(
     P = terminal_weight(A, B, Q, R, terminal)
     c = condense(A, B, Q, R, P, N)
     m = state_input(A, B)[3]
-    gain: FloatArray = np.linalg.solve(c.H, c.F)[:m]
-    return gain
+    return np.asarray(np.linalg.solve(c.H, c.F)[:m], dtype=float)
 
 
 @dataclass
