@@ -21,7 +21,7 @@ from typing import Any
 from protocol.lab import LAB_PORT
 
 from .experiments import arm as arm_experiments
-from .experiments import augmented, bryson, latency, sweep
+from .experiments import augmented, bryson, latency, mpc, sweep
 from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
 from .experiments.session import Session
@@ -79,6 +79,12 @@ def parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bryson", parents=[common], help="Bryson's rule, the design, checkpoints")
     _tolerances(b)
     b.add_argument("--step", type=float, default=0.05)
+    m = sub.add_parser("mpc", parents=[common], help="clipped LQR vs constrained MPC, delays")
+    m.add_argument("--u-max", type=float, default=8.0, help="actuator effort limit, rad/s²")
+    m.add_argument("--horizon", type=int, default=40, help="MPC horizon N, host ticks")
+    m.add_argument("--delay-ms", type=float, nargs="+", default=[40.0, 80.0])
+    m.add_argument("--v-max", type=float, help="optional MPC velocity bound, rad/s")
+    m.add_argument("--step", type=float, default=0.05)
     arm_experiments.add_parser(sub, [common])
     return p
 
@@ -141,6 +147,20 @@ def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[st
                 session, sl, on_trace, progress
             ),
             latency.format_table,
+        )
+    if args.experiment == "mpc":
+        sm = mpc.MpcSettings(
+            u_max=args.u_max,
+            horizon=args.horizon,
+            delays_ms=tuple(args.delay_ms),
+            v_max=args.v_max,
+            step=args.step,
+            rate_hz=args.rate_hz,
+        )
+        return (
+            sm.runs,
+            lambda session, on_trace, progress: mpc.run_mpc(session, sm, on_trace, progress),
+            mpc.format_table,
         )
     sb = bryson.BrysonSettings(
         q_tol=args.q_tol, v_tol=args.v_tol, u_tol=args.u_tol, step=args.step, rate_hz=args.rate_hz
