@@ -41,7 +41,7 @@ PROBE_TIMEOUT_S = 0.5
 """How long `connect` waits for a viewer's port before dropping a run (on the worker thread)."""
 
 
-def blueprint() -> Any:
+def blueprint(horizon: bool = False) -> Any:
     import rerun.blueprint as rrb
 
     # Legends where the step response leaves room: position and reference end high, velocity
@@ -65,8 +65,16 @@ def blueprint() -> Any:
         origin="/timing",
         plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop),
     )
+    rows: list[Any] = [rrb.Grid(*views, grid_columns=2), timing]
+    if horizon:
+        predicted = rrb.Spatial2DView(
+            name="MPC: the horizon it predicted at this tick, and what happened (x: tick, "
+            "up: % of the step)",
+            origin="/horizon",
+        )
+        rows.insert(1, predicted)
     return rrb.Blueprint(
-        rrb.Vertical(rrb.Grid(*views, grid_columns=2), timing, row_shares=[3, 1]),
+        rrb.Vertical(*rows, row_shares=[3, 2, 1] if horizon else [3, 1]),
         rrb.TimePanel(timeline="t", state="collapsed"),
         collapse_panels=True,
     )
@@ -94,6 +102,38 @@ def log_trace(rec: Any, trace: Trace, meta: dict[str, Any]) -> None:
             f"/timing/{key}", indexes=times, columns=rr.Scalars.columns(scalars=values)
         )
     rec.log("/run", rr.TextDocument("\n".join(f"{k}: {v}" for k, v in meta.items())), static=True)
+
+
+def log_horizon(rec: Any, trace: Trace, horizon: np.ndarray, joint: int = 0) -> None:
+    """Each tick's predicted positions (one row per tick: q_k … q_{k+N}) beside the measured
+    ones, in a 2-D view scrubbed by the timeline: x is the tick, y the position as a percentage
+    of the step, negated because a 2-D view's y axis points down."""
+    import rerun as rr
+
+    a = trace.arrays()
+    if len(trace) == 0:
+        return
+    step = float(a["reference"][0, joint]) or 1.0
+    scale = -100.0 / step
+    q = a["q"][:, joint] * scale
+    ticks = np.arange(len(q), dtype=float)
+    rec.log(
+        "/horizon/measured",
+        rr.LineStrips2D([np.column_stack([ticks, q])], colors=[(160, 160, 160)], radii=0.15),
+        static=True,
+    )
+    rec.log(
+        "/horizon/target",
+        rr.LineStrips2D([[[0.0, -100.0], [float(len(q)), -100.0]]], colors=[(80, 160, 80)]),
+        static=True,
+    )
+    for k in range(min(len(q), len(horizon))):
+        rec.set_time("tick", sequence=k)
+        rec.set_time("t", duration=float(a["t"][k]))
+        plan = horizon[k] * scale
+        strip = np.column_stack([k + np.arange(len(plan), dtype=float), plan])
+        rec.log("/horizon/predicted", rr.LineStrips2D([strip], colors=[(230, 120, 30)], radii=0.3))
+        rec.log("/horizon/now", rr.Points2D([[float(k), q[k]]], radii=1.0, colors=[(40, 90, 220)]))
 
 
 @dataclass
@@ -166,8 +206,17 @@ class TraceSink:
     def serving(self) -> bool:
         return self._server is not None
 
-    def record(self, name: str, trace: Trace, meta: dict[str, Any] | None = None) -> None:
-        """Hand a finished run to the worker (a copy, so the caller may reuse the trace)."""
+    def record(
+        self,
+        name: str,
+        trace: Trace,
+        meta: dict[str, Any] | None = None,
+        horizon: np.ndarray | None = None,
+    ) -> None:
+        """Hand a finished run to the worker (a copy, so the caller may reuse the trace).
+
+        `horizon`: an MPC's predicted positions of joint 0, one row per tick (q_k … q_{k+N}).
+        """
         if self._pool is None:
             return
         snapshot = Trace(
@@ -184,7 +233,14 @@ class TraceSink:
             trace.error_state,
         )
         meta = {"run": name, **(meta or {})}
-        self.submit(name, len(snapshot), lambda rec: log_trace(rec, snapshot, meta), blueprint())
+        predicted = None if horizon is None else np.array(horizon, dtype=float)
+
+        def log(rec: Any) -> None:
+            log_trace(rec, snapshot, meta)
+            if predicted is not None:
+                log_horizon(rec, snapshot, predicted)
+
+        self.submit(name, len(snapshot), log, blueprint(horizon=predicted is not None))
 
     def submit(self, name: str, ticks: int, log: Callable[[Any], None], layout: Any) -> None:
         """Run `log(rec)` on the worker, into a recording of its own named after the run.

@@ -145,7 +145,7 @@ def _r() -> np.ndarray:
 async def run_mpc(
     session: Session,
     settings: MpcSettings,
-    on_trace: Callable[[str, Trace], None] | None = None,
+    on_trace: Callable[..., None] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     A, B = plant(settings.rate_hz)
@@ -173,9 +173,13 @@ async def run_mpc(
             progress(f"{name}: step {step:g} rad, uplink delay {delay_ms:.0f} ms")
         timed = Timed(controller)
         trace = await session.run(timed, step, steps, uplink_delay_ms=delay_ms)
-        if on_trace:
-            on_trace(f"{name}/step={step:g}/delay={delay_ms:.0f}ms", trace)
         plans = controller.plans if isinstance(controller, JointMpc) else None
+        if on_trace:
+            label = f"{name}/step={step:g}/delay={delay_ms:.0f}ms"
+            if plans:  # the horizon each tick predicted, in joint coordinates
+                on_trace(label, trace, horizon=[p.x[:, 0] + step for p in plans])
+            else:
+                on_trace(label, trace)
         overshoots.append(
             {
                 "controller": name,

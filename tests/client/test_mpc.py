@@ -15,6 +15,8 @@ from client.experiments.session import set_effort_max
 from client.lab import LabClient
 from protocol.wire import ConfigurationAddress, JointInput, Mode, RobotInput
 
+rerun_chunk = pytest.importorskip("rerun.chunk")
+
 ROW_KEYS = {
     "controller",
     "delay_ms",
@@ -58,7 +60,7 @@ async def test_effort_command_beyond_the_configured_limit_is_clipped(emulator) -
 
 @pytest.mark.slow
 async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    out = tmp_path / "mpc.json"
+    out, rrd = tmp_path / "mpc.json", tmp_path / "mpc.rrd"
     async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
         host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
         # The CLI owns its event loop; run it in a thread so this loop keeps serving the daemon.
@@ -74,6 +76,8 @@ async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # ty
                 str(lab_port),
                 "--json",
                 str(out),
+                "--rerun",
+                f"save:{rrd}",
                 "--no-progress",
             ],
         )
@@ -123,3 +127,15 @@ async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # ty
     errors = [r["rel_err"] for r in sweep["rows"]]
     assert errors == sorted(errors, reverse=True)
     assert sweep["matches_from_N"] == 34
+
+    # The traces: every run, and for each MPC run the horizon it predicted at every tick.
+    reader = rerun_chunk.RrdReader(str(rrd))
+    stores = {s.recording_id.split("/delay=")[0]: s for s in reader.recordings()}
+    assert len(reader.recordings()) == len(result["rows"]) + 2
+    for name, predicted in (("mpc/step=0.05", True), ("lqr aggressive/step=0.05", False)):
+        chunks = (
+            reader.stream(store=stores[f"mpc/{name}"])
+            .filter(content="/horizon/predicted", is_static=False)
+            .to_chunks()
+        )
+        assert sum(c.num_rows for c in chunks) == (300 if predicted else 0)

@@ -75,3 +75,27 @@ def test_a_run_in_an_unknown_framing_is_kept_whole_beside_the_target(
     assert f"kept as {beside}" in capsys.readouterr().err
     (store,) = rerun_chunk.RrdReader(str(beside)).recordings()
     assert read_scalars(str(beside), store.recording_id, "/signals/position").shape == (40, 7)
+
+
+def test_an_mpc_run_carries_the_horizon_it_predicted_at_every_tick(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "mpc.rrd"
+    sink = TraceSink(f"save:{path}", "test")
+    trace = fake_trace(30, 0.0)
+    horizon = np.array([[0.01 * (k + j) for j in range(6)] for k in range(30)])
+    sink.record("mpc", trace, horizon=horizon)
+    assert sink.close() == str(path)
+    reader = rerun_chunk.RrdReader(str(path))
+    (store,) = reader.recordings()
+    chunks = (
+        reader.stream(store=store)
+        .filter(content="/horizon/predicted", is_static=False, components="LineStrips2D:strips")
+        .to_chunks()
+    )
+    table = pa.Table.from_batches([c.to_record_batch() for c in chunks]).sort_by("tick")
+    assert table.column("tick").to_pylist() == list(range(30))
+    strips = table.column("LineStrips2D:strips").to_pylist()
+    # Tick k's strip starts at x = k and spans the horizon; y is −% of the 0.05 rad step.
+    first = np.array(strips[7][0])
+    assert first.shape == (6, 2)
+    assert first[:, 0].tolist() == [7.0, 8.0, 9.0, 10.0, 11.0, 12.0]
+    assert first[:, 1] == pytest.approx(-100.0 / 0.05 * horizon[7], rel=1e-6)
