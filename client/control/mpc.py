@@ -3,7 +3,7 @@
 Each tick solves, from the measured state x0,
 
     min  sum_{k<N} x_k' Q x_k + u_k' R u_k  +  x_N' P x_N
-    s.t. x_{k+1} = A x_k + B u_k,   |u_k| <= u_max,   (optionally) |x_k[i]| <= bound
+    s.t. x_{k+1} = A x_k + B u_k,   u_min <= u_k <= u_max,   (optionally) |x_k[i]| <= b_i
 
 and applies the first move. The terminal weight P is the DARE solution by default, which
 makes unconstrained MPC *be* the LQR gain at every horizon (the tail cost is exact); with
@@ -213,41 +213,54 @@ class Mpc:
     Q: FloatArray
     R: FloatArray
     N: int
-    u_max: float | None = None
-    """|u_k| <= u_max for every move (None: unconstrained)."""
-    state_bound: StateBound | None = None
+    u_max: float | ArrayLike | None = None
+    """u_k <= u_max for every move, per input or one for all (None: unbounded)."""
+    u_min: float | ArrayLike | None = None
+    """u_k >= u_min (None: −u_max). Asymmetric bounds come from a linearisation's offset:
+    δu = u − u* within the actuator's ±u_limit is δu ∈ [−u_limit − u*, u_limit − u*]."""
+    state_bounds: tuple[StateBound, ...] = ()
+    """|x_k[i]| <= bound over the predicted states x_1 … x_N, one entry per component."""
     terminal: str | FloatArray = "dare"
     solver: Solver = "daqp"
     osqp_eps: float = 1e-7
     P: FloatArray = field(init=False)
     condensed: Condensed = field(init=False)
     _backend: _Backend = field(init=False, repr=False)
-    _G: FloatArray = field(init=False, repr=False)
-    _box: FloatArray = field(init=False, repr=False)
+    _rows: np.ndarray = field(init=False, repr=False)
+    _limits: FloatArray = field(init=False, repr=False)
+    _lo: FloatArray = field(init=False, repr=False)
+    _hi: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.A, self.B, n, m = state_input(self.A, self.B)
-        if self.u_max is not None and not self.u_max > 0:
-            raise ValueError(f"u_max must be positive, got {self.u_max}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        hi = np.broadcast_to(np.inf if self.u_max is None else self.u_max, (m,)).astype(float)
+        if self.u_min is None:
+            if not np.all(hi > 0):
+                raise ValueError(f"u_max must be positive, got {self.u_max}")
+            lo = -hi
+        else:
+            lo = np.broadcast_to(self.u_min, (m,)).astype(float)
+            if not np.all(lo <= hi):
+                raise ValueError(f"u_min {self.u_min} above u_max {self.u_max}")
+        for sb in self.state_bounds:
+            if not 0 <= sb.index < n or not sb.bound > 0:
+                raise ValueError(f"state bound {sb} outside the {n}-state model or not positive")
         self.P = terminal_weight(self.A, self.B, self.Q, self.R, self.terminal)
         self.condensed = c = condense(self.A, self.B, self.Q, self.R, self.P, self.N)
         n_u = self.N * m
-        limit = np.inf if self.u_max is None else float(self.u_max)
-        self._box = np.full(n_u, limit)
-        sb = self.state_bound
-        if sb is not None:
-            if not 0 <= sb.index < n or not sb.bound > 0:
-                raise ValueError(f"state bound {sb} outside the {n}-state model or not positive")
-            self._G = c.Gamma[sb.index :: n]  # that component of x_1 … x_N
-        else:
-            self._G = np.zeros((0, n_u))
+        self._lo, self._hi = np.tile(lo, self.N), np.tile(hi, self.N)
+        # Rows of X = (x_1 … x_N) that are bounded: component i of every predicted state.
+        ks = np.arange(self.N) * n
+        self._rows = np.concatenate([ks + sb.index for sb in self.state_bounds] or [ks[:0]])
+        self._limits = np.repeat([sb.bound for sb in self.state_bounds], self.N).astype(float)
+        G = c.Gamma[self._rows]
         self._n, self._m = n, m
         if self.solver == "daqp":
-            self._backend = _Daqp(c.H, self._G, n_u)
+            self._backend = _Daqp(c.H, G, n_u)
         else:
-            self._backend = _Osqp(c.H, self._G, n_u, self.osqp_eps)
+            self._backend = _Osqp(c.H, G, n_u, self.osqp_eps)
 
     @property
     def state_size(self) -> int:
@@ -258,24 +271,20 @@ class Mpc:
         x = np.asarray(x0, dtype=float).reshape(self._n)
         c = self.condensed
         f = c.F @ x
-        upper, lower = self._box, -self._box
-        if self.state_bound is not None:
-            free = (c.Phi @ x)[self.state_bound.index :: self._n]
-            upper = np.concatenate([upper, self.state_bound.bound - free])
-            lower = np.concatenate([lower, -self.state_bound.bound - free])
+        free = (c.Phi @ x)[self._rows]  # the bounded components' unforced prediction
+        upper = np.concatenate([self._hi, self._limits - free])
+        lower = np.concatenate([self._lo, -self._limits - free])
         U, iterations = self._backend.solve(f, lower, upper)
-        if self.u_max is not None:  # a solver's feasibility tolerance never leaks out
-            U = np.clip(U, -self.u_max, self.u_max)
+        U = np.clip(U, self._lo, self._hi)  # a solver's feasibility tolerance never leaks out
         states = np.vstack([x, (c.Phi @ x + c.Gamma @ U).reshape(self.N, self._n)])
         return Plan(U.reshape(self.N, self._m), states, iterations)
 
     def describe(self) -> dict[str, Any]:
         return {
             "horizon": self.N,
-            "u_max": self.u_max,
+            "u_min": self._lo[: self._m].tolist(),
+            "u_max": self._hi[: self._m].tolist(),
             "solver": self.solver,
             "terminal": self.terminal if isinstance(self.terminal, str) else "given",
-            "state_bound": None
-            if self.state_bound is None
-            else {"index": self.state_bound.index, "bound": self.state_bound.bound},
+            "state_bounds": [{"index": b.index, "bound": b.bound} for b in self.state_bounds],
         }

@@ -152,7 +152,7 @@ async def run_mpc(
     bry = bryson_design(*LESSON_TOLERANCES, settings.rate_hz)
     Q = bry.Q
     aggressive = dlqr(A, B, Q, _r())[0]
-    bound = None if settings.v_max is None else StateBound(1, settings.v_max)
+    bounds = () if settings.v_max is None else (StateBound(1, settings.v_max),)
     steps = round(settings.step_seconds * settings.rate_hz)
     session.effort_max = settings.u_max
     overshoots: list[dict[str, Any]] = []
@@ -160,7 +160,16 @@ async def run_mpc(
     def mpc(d: int, step: float) -> JointMpc:
         Aa, Ba = delay_augment(A, B, d)
         Qa, Ra = augment_cost(Q, _r(), d)
-        model = Mpc(Aa, Ba, Qa, Ra, settings.horizon, settings.u_max, bound, solver=settings.solver)
+        model = Mpc(
+            Aa,
+            Ba,
+            Qa,
+            Ra,
+            settings.horizon,
+            settings.u_max,
+            state_bounds=bounds,
+            solver=settings.solver,
+        )
         return JointMpc(model, reference=step, delay_ticks=d)
 
     def lqr(K: np.ndarray, d: int, step: float) -> JointStateFeedback:

@@ -71,7 +71,7 @@ def test_the_prediction_is_the_model_rolled_out_with_the_plan() -> None:
 
 
 def test_state_bound_holds_over_the_prediction() -> None:
-    mpc = Mpc(A, B, Q, R, 60, u_max=8.0, state_bound=StateBound(1, 1.0))
+    mpc = Mpc(A, B, Q, R, 60, u_max=8.0, state_bounds=(StateBound(1, 1.0),))
     x = np.array([-0.5, 0.0])
     peak = 0.0
     for _ in range(200):
@@ -106,4 +106,20 @@ def test_bad_arguments_are_refused() -> None:
     with pytest.raises(ValueError, match="solver"):
         Mpc(A, B, Q, R, 10, solver="cvx")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="state bound"):
-        Mpc(A, B, Q, R, 10, state_bound=StateBound(2, 1.0))
+        Mpc(A, B, Q, R, 10, state_bounds=(StateBound(2, 1.0),))
+
+
+def test_asymmetric_bounds_hold() -> None:
+    """u ∈ [−2, 8]: the braking of a positive step is limited to 2 rad/s², and obeyed."""
+    mpc = Mpc(A, B, Q, R, 60, u_max=8.0, u_min=-2.0)
+    x = np.array([-0.2, 0.0])
+    lowest = 0.0
+    for _ in range(300):
+        plan = mpc.solve(x)
+        assert np.all((plan.u >= -2.0) & (plan.u <= 8.0))
+        lowest = min(lowest, float(plan.first_move[0]))
+        x = A @ x + B @ plan.first_move
+    assert lowest == pytest.approx(-2.0)  # the lower bound binds
+    assert np.abs(x).max() < 1e-3
+    with pytest.raises(ValueError, match="above"):
+        Mpc(A, B, Q, R, 10, u_max=1.0, u_min=2.0)
