@@ -709,11 +709,18 @@ def frozen_critical_delay_ms(
     return worst
 
 
+async def run_mpc(ctx: Context) -> dict[str, Any]:
+    from .arm_mpc import run_arm_mpc  # it builds on this module's Context and tables
+
+    return await run_arm_mpc(ctx)
+
+
 EXPERIMENTS: dict[str, Callable[[Context], Awaitable[dict[str, Any]]]] = {
     "hover": run_hover,
     "track": run_track,
     "payload": run_payload,
     "delay": run_delay,
+    "mpc": run_mpc,
 }
 
 
@@ -777,6 +784,10 @@ def _title(result: dict[str, Any], what: str) -> str:
 
 def format_table(result: dict[str, Any]) -> str:
     kind = result["experiment"].split()[-1]
+    if kind == "mpc":
+        from .arm_mpc import format_mpc
+
+        return format_mpc(result)
     return {
         "hover": _format_hover,
         "track": _format_track,
@@ -922,6 +933,7 @@ def _add_subcommands(sub: Any, shared: Sequence[argparse.ArgumentParser]) -> Non
     delay.add_argument("--motion", dest="delay_motion", choices=("track", "hover"), default="track")
     delay.add_argument("--q-goal", type=_floats, default=DEFAULT_Q_GOAL)
     delay.add_argument("--move-s", type=float, default=2.0)
+    sub.add_parser("mpc", parents=shared, help="6×12 LQR vs MPC on a move that saturates it")
 
 
 DESCRIPTION = "The coupled arm over the socket: hover, track, payload, delay."
