@@ -9,6 +9,7 @@ design       Tolerances (Bryson per joint), hover_design → Design (lqr, pd Gai
 trajectory   Trajectory.quintic, Hold
 controllers  StateFeedback, VendorPosition, step_disturbance, trajectory_feedforward, …
 metrics      ArmRun, figures, settling_time
+mpc          hover_mpc, StateMpc: MPC on the 12-state model within the controller's limits
 viz          Chain (forward kinematics), ArmTraceSink (rerun, the arm in 3D)
 demo         `python -m client.arm.demo`: the four experiments against a realtime emulator
 """

@@ -15,6 +15,8 @@ delay            delay_augment, augment_cost, delayed_closed_loop,
 analysis         spectral_radius, delay_phase_deg, alias_frequency,
                  discrete_pole_to_continuous, natural_frequency_damping
 simulate         simulate_delayed, settling_time, peak_command
+mpc              Mpc, StateBound, first_move_gain (condensed QP, DAQP or OSQP; import it
+                 as client.control.mpc)
 """
 
 from .analysis import (
