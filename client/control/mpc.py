@@ -16,8 +16,10 @@ joint and N ≲ 100 a dense N×N Hessian is small, and box bounds stay simple va
 Only the linear term and the state-bound rows' limits change with x0, so the solver is set
 up once and updated every tick, warm-started from the previous tick's solution.
 
-Solver choice, measured on the 2-core development machine (double integrator at 100 Hz,
-Q = diag(400, 1), R = 1/1024, |u| <= 8, every tick of the 0.05 rad step, warm-started):
+Solver choice, measured on the 2-core development machine by scripts/mpc_solver_times.py
+(double integrator at 100 Hz, Q = diag(400, 1), R = 1/1024, |u| <= 8, every tick of the
+0.05 rad step, warm-started; the machine shared with other jobs, so the tails vary by run —
+under a load average of 11 both solvers' max reached 4-12 ms, the medians held):
 
     solver            N = 20           N = 40           N = 80        (p50 / p99 per solve)
     DAQP 0.11         24 / 50 µs       27 / 50-100 µs   37 / 70-170 µs
