@@ -30,7 +30,7 @@ DAQP (a dual active-set method) solves these small dense QPs in a handful of ite
 rounding, so unconstrained MPC reproduces the DARE gain to 1e-12. OSQP (ADMM) needs 100-300
 iterations at eps 1e-7 and its time grows with N; its solution polishing is off because
 OSQP 1.1 prints a line per solve when polishing finds nothing to polish, even when not
-verbose. Both stay far inside the 10 ms period; DAQP is the default for its lower median and
+verbose. Both medians stay far inside the 10 ms period; DAQP is the default for its lower median and
 tail, OSQP is selectable (``solver="osqp"``).
 """
 
