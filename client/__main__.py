@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from .experiments import arm as arm_experiments
-from .experiments import augmented, bryson, latency, plans, sweep
+from .experiments import augmented, bryson, latency, mpc, plans, sweep
 from .experiments.joint_model import ARM_JOINT_STEP, DEFAULT_START_POSE
 from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
@@ -91,6 +91,12 @@ def parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bryson", parents=[common], help="Bryson's rule, the design, checkpoints")
     _tolerances(b)
     b.add_argument("--step", type=float, default=0.05)
+    m = sub.add_parser("mpc", parents=[common], help="clipped LQR vs constrained MPC, delays")
+    m.add_argument("--u-max", type=float, default=8.0, help="actuator effort limit, rad/s²")
+    m.add_argument("--horizon", type=int, default=40, help="MPC horizon N, host ticks")
+    m.add_argument("--delay-ms", type=float, nargs="+", default=[40.0, 80.0])
+    m.add_argument("--v-max", type=float, help="optional MPC velocity bound, rad/s")
+    m.add_argument("--step", type=float, default=0.05)
     arm_experiments.add_parser(sub, [common])
     return declare(p)  # every declared value checked while parsing (client/settings.py)
 
@@ -164,6 +170,20 @@ def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[st
                 session, sl, on_trace, progress
             ),
             latency.format_table,
+        )
+    if args.experiment == "mpc":
+        sm = mpc.MpcSettings(
+            u_max=args.u_max,
+            horizon=args.horizon,
+            delays_ms=tuple(args.delay_ms),
+            v_max=args.v_max,
+            step=args.step,
+            rate_hz=args.rate_hz,
+        )
+        return (
+            sm.runs,
+            lambda session, on_trace, progress: mpc.run_mpc(session, sm, on_trace, progress),
+            mpc.format_table,
         )
     sb = bryson.BrysonSettings(
         q_tol=args.q_tol, v_tol=args.v_tol, u_tol=args.u_tol, step=args.step, rate_hz=args.rate_hz

@@ -21,7 +21,7 @@ import asyncio
 import contextlib
 import sys
 from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike
 
 from protocol.description import ArmDescription
 from protocol.lab import LAB_PORT, ImpairmentSpec
-from protocol.wire import ErrorState, JointInput, Mode, RobotInput
+from protocol.wire import ConfigurationAddress, ErrorState, JointInput, Mode, RobotInput
 
 from ..arm.controllers import StateFeedback, VendorPosition
 from ..arm.metrics import ArmRun
@@ -39,7 +39,7 @@ from ..arm.trajectory import Trajectory
 from ..driver import ArmDriver
 from ..joint_control import NUM_JOINTS, CommandFifo, JointStateFeedback, zero_effort
 from ..lab import LabClient
-from ..loop import HostLoop, Observation, Trace
+from ..loop import Controller, HostLoop, Observation, Trace
 from ..safety import DEFAULT_BAND_RAD, DEFAULT_VELOCITY_FRACTION, Envelope
 
 TARGETS = ("emulator", "hardware", "auto")
@@ -54,6 +54,18 @@ APPROACH_TRIES = 3
 APPROACH_STEP_RAD = 0.03
 """Largest target step per command in the approach (3 rad/s at 100 Hz; the quintic's peak
 is 1.9 rad/s for the shoulder's 1 rad in 1 s)."""
+
+
+async def set_effort_max(driver: ArmDriver, joint: int, effort_max: float) -> None:
+    """The controller's effort limit of one joint, through the joint-limits configuration.
+
+    The controller clips every effort command at effort_max (for the double integrator,
+    rad/s²), so a loop whose command exceeds it runs clipped at the actuator, as on hardware.
+    The limits are not kept across a reboot: set them after every reset.
+    """
+    limits = list(await driver.get(ConfigurationAddress.JOINT_LIMITS))
+    limits[joint] = replace(limits[joint], effort_max=effort_max)
+    await driver.set(ConfigurationAddress.JOINT_LIMITS, tuple(limits))
 
 
 class SessionError(RuntimeError):
@@ -114,6 +126,8 @@ class Session:
     """Peak speed of the approach to a start pose (None: the approach's own duration)."""
     stops: list[str] = field(default_factory=list)
     """Every reason the envelope gave, in order (the JSON reports them)."""
+    effort_max: float | None = None
+    """Joint 0's effort limit, set after every reset (None: the controller's own)."""
     _host_delay_ticks: int = field(default=0, init=False, repr=False)
     _fifo: CommandFifo | None = field(default=None, init=False, repr=False)
 
@@ -239,6 +253,8 @@ class Session:
         elif payload_kg is not None:
             self.refuse_on_hardware("setting the plant's payload")
         await self.driver.clear_error()
+        if self.effort_max is not None:
+            await set_effort_max(self.driver, 0, self.effort_max)
 
     async def fresh_start(
         self, uplink_delay_ms: float = 0.0, controller: JointStateFeedback | None = None
@@ -399,6 +415,21 @@ class Session:
         trace = await self._hostloop(
             controller, steps, lambda t: target, (joint,), self._fifo_for(fill)
         )
+        await self._after(trace)
+        return trace
+
+    async def regulate(
+        self, controller: Controller, step: float, steps: int, uplink_delay_ms: float = 0.0
+    ) -> Trace:
+        """The lesson's step of joint 0 to `step` with any controller (MPC, say), from a fresh
+        start. On the emulator the loop runs unguarded, so a clipped loop's overshoot is
+        measured whole; on hardware the envelope guards it."""
+        await self.fresh_start(uplink_delay_ms)
+        target = np.zeros(NUM_JOINTS)
+        target[0] = step  # the other joints are not regulated (zero effort)
+        joints = (0,) if self.hardware else ()
+        fifo = self._fifo_for(zero_effort())
+        trace = await self._hostloop(controller, steps, lambda t: target, joints, fifo)
         await self._after(trace)
         return trace
 

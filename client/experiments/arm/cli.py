@@ -1,4 +1,4 @@
-"""The arm experiments' command line: `python -m client arm <hover|track|payload|delay>`."""
+"""The arm experiments' command line: `python -m client arm <hover|track|payload|delay|mpc>`."""
 
 from __future__ import annotations
 
@@ -18,19 +18,27 @@ from ..target import add_connection_options, format_plan, open_session, plan_hea
 from .common import DEFAULT_Q_GOAL, DEFAULT_Q_STAR, ArmSettings, Context
 from .delay import format_delay, run_delay
 from .hover import format_hover, run_hover
+from .mpc import format_mpc, run_arm_mpc
 from .payload import format_payload, run_payload
 from .track import format_track, run_track
+
+
+async def run_mpc(ctx: Context) -> dict[str, Any]:
+    return await run_arm_mpc(ctx)
+
 
 EXPERIMENTS: dict[str, Callable[[Context], Awaitable[dict[str, Any]]]] = {
     "hover": run_hover,
     "track": run_track,
     "payload": run_payload,
     "delay": run_delay,
+    "mpc": run_mpc,
 }
 HARDWARE_CAPABLE = ("track", "delay")
 NEEDS_LAB = {
     "hover": "pushes the arm with the emulator's disturbance op",
     "payload": "changes the plant's payload with the emulator's payload op",
+    "mpc": "sets the plant at rest through the emulator's reset between its runs",
 }
 
 
@@ -68,6 +76,7 @@ def format_table(result: dict[str, Any]) -> str:
         "track": format_track,
         "payload": format_payload,
         "delay": format_delay,
+        "mpc": format_mpc,
     }[kind](result)
 
 
@@ -114,6 +123,7 @@ def _add_subcommands(sub: Any, shared: Sequence[argparse.ArgumentParser]) -> Non
     delay.add_argument("--motion", dest="delay_motion", choices=("track", "hover"), default="track")
     delay.add_argument("--q-goal", type=_floats, default=DEFAULT_Q_GOAL)
     delay.add_argument("--move-s", type=float, default=2.0)
+    sub.add_parser("mpc", parents=shared, help="6×12 LQR vs MPC on a move that saturates it")
 
 
 DESCRIPTION = "The coupled arm over the socket: hover, track, payload, delay."

@@ -25,7 +25,7 @@ DEFAULT_Q_STAR = (0.0, 1.0, 1.0, 0.0, 0.0, 0.0)
 """The hover: shoulder and elbow 1 rad (well inside 0..π and 0..3π/4), wrist neutral."""
 DEFAULT_Q_GOAL = (0.5, 1.4, 0.6, 0.4, -0.4, 0.5)
 """The quintic's goal: every joint moves (0.4–0.5 rad), inside every limit."""
-SUBCOMMANDS = ("hover", "track", "payload", "delay")
+SUBCOMMANDS = ("hover", "track", "payload", "delay", "mpc")
 DISTURBANCE_LABEL = "client-side effort offset"
 HOVER_DISTURBANCE = "lab disturbance op: an external torque on the plant, unseen by the firmware"
 DIVERGED_RAD = 0.15
