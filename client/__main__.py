@@ -1,7 +1,7 @@
 """`python -m client <experiment>`: the lesson's experiments against a controller, over UDP.
 
 Each prints the lesson's table, writes the figures as JSON (`--json`), and streams every run's
-ticks to rerun (`--rerun save:PATH.rrd | serve[:PORT] | connect[:URL]`).
+ticks to rerun while it runs (rerun's own flags: `--save DIR`, `--serve`, `--connect`, `--spawn`).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from typing import Any
 
 from protocol.lab import LAB_PORT
 
+from . import rerun_args
 from .experiments import arm as arm_experiments
 from .experiments import augmented, bryson, latency, mpc, sweep
 from .experiments.lesson import LESSON_TOLERANCES
@@ -44,11 +45,7 @@ def parser() -> argparse.ArgumentParser:
     common.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
     common.add_argument("--rate-hz", type=float, default=100.0, help="host loop rate")
     common.add_argument("--json", type=Path, help="write the result here")
-    common.add_argument(
-        "--rerun",
-        metavar="TARGET",
-        help="save:PATH.rrd | serve[:PORT] (held until Ctrl-C) | connect[:URL]",
-    )
+    rerun_args.add_args(common)
     common.add_argument(
         "--no-progress", action="store_true", help="no progress bar, even on a terminal"
     )
@@ -228,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         asyncio.run(arm_experiments.run(args))
         return 0
     try:
-        sink = TraceSink(args.rerun, args.experiment)
+        sink = TraceSink(rerun_args.target(args), args.experiment)
     except ValueError as exc:
         p.error(str(exc))
     if sink.serving:

@@ -61,6 +61,10 @@ class Trace:
     stale_ticks: int = 0
     error_state: ErrorState = ErrorState.NONE
 
+    def __post_init__(self) -> None:
+        for watch in list(_trace_watchers):
+            watch(self)
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {
             "t": np.array(self.t),
@@ -74,6 +78,16 @@ class Trace:
 
     def __len__(self) -> int:
         return len(self.t)
+
+
+_trace_watchers: list[Callable[[Trace], None]] = []
+
+
+def watch_traces(watch: Callable[[Trace], None]) -> Callable[[], None]:
+    """Call `watch(trace)` as each new Trace is made (in the maker's thread, so it must be
+    cheap); returns the function that stops it. A trace sink streams runs while they fill."""
+    _trace_watchers.append(watch)
+    return lambda: _trace_watchers.remove(watch)
 
 
 def _observation(t_s: float, output: RobotOutput) -> Observation:

@@ -1,35 +1,41 @@
-"""Loop traces to rerun: one recording per run, written in batches so a 100 Hz loop never waits.
+"""Loop traces to rerun: one recording per run, streamed while the run fills its trace.
 
-Targets: `save:PATH.rrd` (every run a recording of its own, appended to one file as it ends;
-see `rrd_append`), `serve[:PORT]` (this process hosts a gRPC server; a viewer started later
-still gets the history) and `connect[:URL]` (to a running viewer). Recordings are built and
-sent on a background thread after each run, so a viewer that is slow or absent never stalls
-the experiment: rerun's gRPC sink blocks for about 5 s (and again on disconnect) when nobody
-listens, so `connect` first checks that the port answers and drops the run if it does not.
+Every `Trace` made while a sink is open becomes a live recording: the sink's own thread sends
+the rows the loop has appended so far every `STREAM_PERIOD_S` (a chunk per signal), never the
+loop's thread, which only appends to its lists. `record(name, trace)` ends the run: the rest
+of the rows, the run's table, its name. Targets (`rerun_args.Target`, from rerun's flags):
+
+* `save`: a folder, one `.rrd` per run written by rerun's own file sink under a hidden
+  partial name and renamed into place once rerun has written its footer and the file reads
+  back, so a crash or a full disk leaves every finished run whole (`rerun DIR/*.rrd`);
+* `serve`: this process hosts a gRPC server that keeps the history for viewers that come later;
+* `connect`: a running viewer. rerun's gRPC sink blocks for about 5 s (and again on
+  disconnect) when nobody listens, so each run first checks that the port answers and is
+  dropped if it does not.
 """
 
 from __future__ import annotations
 
+import os
+import queue
 import socket
 import sys
 import threading
 import time
 import uuid
+import warnings
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
 import numpy as np
 
-from .loop import Trace
-from .rrd_append import AppendedRrd, encode, split_stream, write_whole
+from .loop import Trace, watch_traces
+from .rerun_args import DEFAULT_GRPC_PORT, Target, recording_name
 
 APP_ID = "inerve-client"
-DEFAULT_GRPC_PORT = 9876
-DEFAULT_CONNECT_URL = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
 GROUPS = {
     "position": ("q", "rad"),
     "velocity": ("qd", "rad/s"),
@@ -39,6 +45,12 @@ GROUPS = {
 JOINT_NAMES = [f"j{j}" for j in range(7)]
 PROBE_TIMEOUT_S = 0.5
 """How long `connect` waits for a viewer's port before dropping a run (on the worker thread)."""
+STREAM_PERIOD_S = 0.05
+"""How often the worker sends what live runs appended (a viewer sees a run within 0.1 s)."""
+MAX_LIVE = 4
+"""Live runs never recorded (a segment an experiment joins into a longer run, a run an error
+cut short) are abandoned beyond this many, oldest first."""
+ROW_KEYS = ("t", "q", "qd", "reference", "command", "rtt_ms", "lateness_ms")
 
 
 def blueprint(horizon: bool = False) -> Any:
@@ -80,42 +92,72 @@ def blueprint(horizon: bool = False) -> Any:
     )
 
 
-def log_trace(rec: Any, trace: Trace, meta: dict[str, Any]) -> None:
-    """Every signal of a trace as columns (one chunk per signal: cheap, and exact times)."""
+def rows_of(trace: Trace, start: int = 0) -> dict[str, np.ndarray]:
+    """The trace's rows from `start` to what every list holds now, as arrays (copies).
+
+    Safe while the loop appends from another thread: it appends `t` first and the timing last,
+    so the shortest list bounds the rows that are complete.
+    """
+    n = min(len(getattr(trace, key)) for key in ROW_KEYS)
+    return {key: np.array(getattr(trace, key)[start:n], dtype=float) for key in ROW_KEYS}
+
+
+def log_styles(rec: Any) -> None:
     import rerun as rr
 
-    a = trace.arrays()
-    if len(trace) == 0:
+    for group in GROUPS:
+        rec.log(f"/signals/{group}", rr.SeriesLines(names=JOINT_NAMES), static=True)
+
+
+def log_rows(rec: Any, rows: dict[str, np.ndarray], start: int = 0) -> None:
+    """Rows of a trace as columns, ticks counted from `start` (one chunk per signal: cheap,
+    and exact times)."""
+    import rerun as rr
+
+    n = len(rows["t"])
+    if n == 0:
         return
     times = [
-        rr.TimeColumn("t", duration=a["t"]),
-        rr.TimeColumn("tick", sequence=np.arange(len(trace))),
+        rr.TimeColumn("t", duration=rows["t"]),
+        rr.TimeColumn("tick", sequence=np.arange(start, start + n)),
     ]
     for group, (key, _unit) in GROUPS.items():
-        rec.log(f"/signals/{group}", rr.SeriesLines(names=JOINT_NAMES), static=True)
         rec.send_columns(
-            f"/signals/{group}", indexes=times, columns=rr.Scalars.columns(scalars=a[key])
+            f"/signals/{group}", indexes=times, columns=rr.Scalars.columns(scalars=rows[key])
         )
     for key in ("rtt_ms", "lateness_ms"):
-        values = np.nan_to_num(a[key], nan=0.0)
+        values = np.nan_to_num(rows[key], nan=0.0)
         rec.send_columns(
             f"/timing/{key}", indexes=times, columns=rr.Scalars.columns(scalars=values)
         )
+
+
+def log_meta(rec: Any, meta: dict[str, Any]) -> None:
+    import rerun as rr
+
     rec.log("/run", rr.TextDocument("\n".join(f"{k}: {v}" for k, v in meta.items())), static=True)
 
 
-def log_horizon(rec: Any, trace: Trace, horizon: np.ndarray, joint: int = 0) -> None:
+def log_trace(rec: Any, trace: Trace, meta: dict[str, Any]) -> None:
+    """A whole finished trace: styles, every row, the run's table."""
+    if len(trace) == 0:
+        return
+    log_styles(rec)
+    log_rows(rec, rows_of(trace))
+    log_meta(rec, meta)
+
+
+def log_horizon(rec: Any, rows: dict[str, np.ndarray], horizon: np.ndarray, joint: int = 0) -> None:
     """Each tick's predicted positions (one row per tick: q_k … q_{k+N}) beside the measured
     ones, in a 2-D view scrubbed by the timeline: x is the tick, y the position as a percentage
     of the step, negated because a 2-D view's y axis points down."""
     import rerun as rr
 
-    a = trace.arrays()
-    if len(trace) == 0:
+    if len(rows["t"]) == 0:
         return
-    step = float(a["reference"][0, joint]) or 1.0
+    step = float(rows["reference"][0, joint]) or 1.0
     scale = -100.0 / step
-    q = a["q"][:, joint] * scale
+    q = rows["q"][:, joint] * scale
     ticks = np.arange(len(q), dtype=float)
     rec.log(
         "/horizon/measured",
@@ -129,7 +171,7 @@ def log_horizon(rec: Any, trace: Trace, horizon: np.ndarray, joint: int = 0) -> 
     )
     for k in range(min(len(q), len(horizon))):
         rec.set_time("tick", sequence=k)
-        rec.set_time("t", duration=float(a["t"][k]))
+        rec.set_time("t", duration=float(rows["t"][k]))
         plan = horizon[k] * scale
         strip = np.column_stack([k + np.arange(len(plan), dtype=float), plan])
         rec.log("/horizon/predicted", rr.LineStrips2D([strip], colors=[(230, 120, 30)], radii=0.3))
@@ -138,7 +180,7 @@ def log_horizon(rec: Any, trace: Trace, horizon: np.ndarray, joint: int = 0) -> 
 
 @dataclass
 class LoggingCost:
-    """What tracing costs: in the experiment's thread (the snapshot) and on the worker."""
+    """What tracing costs: in the experiment's thread and on the worker."""
 
     runs: int = 0
     ticks: int = 0
@@ -160,47 +202,84 @@ class LoggingCost:
         }
 
 
+@dataclass
+class _Run:
+    """One recording on the worker: a live trace it streams, or a finished run's log."""
+
+    seq: int
+    rec: Any
+    """None: dropped (nothing listens at `connect`)."""
+    trace: Trace | None = None
+    sent: int = 0
+    partial: Path | None = None
+    chunks: int = 0
+    """Times new rows were sent while the run was live."""
+
+
+@dataclass
+class _Finish:
+    name: str
+    trace: Trace | None
+    rows: dict[str, np.ndarray] | None
+    meta: dict[str, Any]
+    horizon: np.ndarray | None
+    log: Callable[[Any], None] | None = None
+    layout: Any = None
+    ticks: int = 0
+    start: float = field(default_factory=time.perf_counter)
+
+
 class TraceSink:
     """Where an experiment's traces go; `None` target: nowhere (and no rerun import)."""
 
-    def __init__(self, target: str | None, experiment: str) -> None:
+    live = True
+    """Stream every Trace made while the sink is open (a subclass logging its own runs: off)."""
+
+    def __init__(self, target: Target | None, experiment: str) -> None:
         self.target = target
         self.experiment = experiment
         self.recorded: list[str] = []
         self.dropped: list[str] = []
         self.saved: list[str] = []
-        """Runs already in the save: target (the rest are in flight or lost)."""
+        """Runs already whole in the save folder (the rest are in flight or lost)."""
+        self.files: list[Path] = []
         self.lost: list[str] = []
         """One message per run that could not be saved, and why."""
+        self.streamed_chunks: dict[str, int] = {}
+        """Per finished run: how many times its rows were sent while it was still running."""
         self.cost = LoggingCost()
-        kind, _, arg = (target or "").partition(":")
-        if target is not None and kind not in ("save", "serve", "connect"):
-            raise ValueError(f"--rerun {target!r}: expected save:PATH.rrd, serve[:PORT] or connect")
-        if kind == "save" and not arg:
-            raise ValueError("--rerun save: needs a path (save:PATH.rrd)")
-        self.kind = kind
-        if target is not None:
-            # Imported here, not on the worker: the import holds the interpreter for a good
-            # fraction of a second, which would make a realtime loop's ticks late.
-            import rerun  # noqa: F401
-        self._pool = ThreadPoolExecutor(1, thread_name_prefix="rerun") if target else None
-        self._futures: list[Future[None]] = []
-        self._lock = threading.Lock()
-        self._file = AppendedRrd(Path(arg)) if kind == "save" else None
-        self._server: Any = None
+        self.kind = target.kind if target else ""
         self.url: str | None = None
-        if kind == "connect":
-            self.url = arg or DEFAULT_CONNECT_URL
-        if kind == "serve":
-            import rerun as rr
+        self._server: Any = None
+        self._queue: queue.Queue[_Finish | Trace | None] = queue.Queue()
+        self._lock = threading.Lock()
+        self._seq = 0
+        self._thread: threading.Thread | None = None
+        self._unwatch: Callable[[], None] | None = None
+        if target is None:
+            return
+        # Imported here, not on the worker: the import holds the interpreter for a good
+        # fraction of a second, which would make a realtime loop's ticks late.
+        import rerun as rr
 
+        if target.kind == "save":
+            assert target.folder is not None
+            target.folder.mkdir(parents=True, exist_ok=True)
+        elif target.kind == "connect":
+            if target.spawn:
+                rr.spawn(port=target.port, connect=False)
+            self.url = target.url
+        else:
             # This stream owns the server; every run then connects to it as its own recording,
             # and the server keeps the history for viewers that come later.
             self._server = rr.RecordingStream(
                 APP_ID, recording_id=f"{experiment}-{uuid.uuid4().hex[:8]}"
             )
-            port = int(arg) if arg else DEFAULT_GRPC_PORT
-            self.url = self._server.serve_grpc(grpc_port=port, default_blueprint=blueprint())
+            self.url = self._server.serve_grpc(grpc_port=target.port, default_blueprint=blueprint())
+        self._thread = threading.Thread(target=self._work, name="rerun", daemon=True)
+        self._thread.start()
+        if self.live:
+            self._unwatch = watch_traces(self._queue.put)
 
     @property
     def serving(self) -> bool:
@@ -213,140 +292,185 @@ class TraceSink:
         meta: dict[str, Any] | None = None,
         horizon: np.ndarray | None = None,
     ) -> None:
-        """Hand a finished run to the worker (a copy, so the caller may reuse the trace).
+        """End a run: its last rows (copied, so the caller may reuse the trace) and its table.
 
         `horizon`: an MPC's predicted positions of joint 0, one row per tick (q_k … q_{k+N}).
         """
-        if self._pool is None:
+        if self._thread is None:
             return
-        snapshot = Trace(
-            trace.rate_hz,
-            list(trace.t),
-            list(trace.q),
-            list(trace.qd),
-            list(trace.reference),
-            list(trace.command),
-            list(trace.rtt_ms),
-            list(trace.lateness_ms),
-            trace.deadline_misses,
-            trace.stale_ticks,
-            trace.error_state,
+        start = time.perf_counter()
+        finish = _Finish(
+            name,
+            trace,
+            rows_of(trace),
+            {"run": name, **(meta or {})},
+            None if horizon is None else np.array(horizon, dtype=float),
+            ticks=len(trace),
         )
-        meta = {"run": name, **(meta or {})}
-        predicted = None if horizon is None else np.array(horizon, dtype=float)
-
-        def log(rec: Any) -> None:
-            log_trace(rec, snapshot, meta)
-            if predicted is not None:
-                log_horizon(rec, snapshot, predicted)
-
-        self.submit(name, len(snapshot), log, blueprint(horizon=predicted is not None))
+        self.recorded.append(name)
+        self._queue.put(finish)
+        with self._lock:
+            self.cost.record_s += time.perf_counter() - start
 
     def submit(self, name: str, ticks: int, log: Callable[[Any], None], layout: Any) -> None:
         """Run `log(rec)` on the worker, into a recording of its own named after the run.
 
         `log` must only read what it captured: the caller goes on with the next run.
         """
-        if self._pool is None:
+        if self._thread is None:
             return
         start = time.perf_counter()
         self.recorded.append(name)
-        self._futures.append(self._pool.submit(self._write, name, ticks, log, layout))
+        self._queue.put(_Finish(name, None, None, {}, None, log, layout, ticks))
         with self._lock:
             self.cost.record_s += time.perf_counter() - start
 
-    def _write(self, name: str, ticks: int, log: Callable[[Any], None], layout: Any) -> None:
+    # --- the worker thread -------------------------------------------------------------
+
+    def _work(self) -> None:
+        live: list[_Run] = []
+        closing = False
+        while not closing:
+            try:
+                item = self._queue.get(timeout=STREAM_PERIOD_S)
+            except queue.Empty:
+                item = False  # type: ignore[assignment]
+            wall, cpu = time.perf_counter(), time.thread_time()
+            try:
+                if item is None:
+                    closing = True
+                elif isinstance(item, Trace):
+                    live.append(self._open(item))
+                    while len(live) > MAX_LIVE:
+                        self._abandon(live.pop(0))
+                elif isinstance(item, _Finish):
+                    run = next((r for r in live if r.trace is item.trace), None)
+                    if run is not None:
+                        live.remove(run)
+                    self._finish(run, item)
+                for run in live:
+                    self._stream(run)
+            except Exception as exc:  # the experiment's figures stand even if a trace is lost
+                print(f"rerun: a trace was not written: {exc!r}", file=sys.stderr)
+            finally:
+                with self._lock:
+                    self.cost.worker_s += time.perf_counter() - wall
+                    self.cost.worker_cpu_s += time.thread_time() - cpu
+        for run in live:
+            self._abandon(run)
+
+    def _open(self, trace: Trace | None, layout: Any = None) -> _Run:
+        """A recording for a run that has just started (sinks attached, nothing logged)."""
         import rerun as rr
 
-        wall, cpu = time.perf_counter(), time.thread_time()
+        self._seq += 1
+        run = _Run(self._seq, None, trace)
+        if self.kind == "connect" and not _listening(self.url or ""):
+            if not self.dropped:
+                print(f"rerun: nothing listens at {self.url}; traces are dropped", file=sys.stderr)
+            return run
+        rec = rr.RecordingStream(
+            APP_ID, recording_id=f"{self.experiment}/{run.seq:03d}/{uuid.uuid4().hex[:8]}"
+        )
+        rec.set_log_time_enabled(False)  # `t` and `tick` are the timelines; ~14 % smaller
+        layout = blueprint() if layout is None else layout
+        if self.kind == "save":
+            assert self.target is not None and self.target.folder is not None
+            run.partial = self.target.folder / f".{self.experiment}-{run.seq:03d}.rrd.partial"
+            rec.set_sinks(rr.FileSink(str(run.partial)))
+            rec.send_blueprint(layout, make_active=False, make_default=True)
+        else:
+            rec.connect_grpc(self.url, default_blueprint=layout)
+        rec.send_recording_name(recording_name(self.experiment, f"run {run.seq} (running)"))
+        log_styles(rec)
+        run.rec = rec
+        return run
+
+    def _stream(self, run: _Run) -> None:
+        if run.rec is None or run.trace is None:
+            return
+        rows = rows_of(run.trace, run.sent)
+        if len(rows["t"]):
+            log_rows(run.rec, rows, run.sent)
+            run.sent += len(rows["t"])
+            run.chunks += 1
+
+    def _finish(self, run: _Run | None, item: _Finish) -> None:
+        if run is None:
+            run = self._open(None, item.layout)
+        with self._lock:
+            self.cost.runs += 1
+            self.cost.ticks += item.ticks
+        if run.rec is None:
+            self.dropped.append(item.name)
+            return
+        rec = run.rec
+        rec.send_recording_name(recording_name(self.experiment, item.name))
+        if item.log is not None:
+            item.log(rec)
+        if item.rows is not None:
+            log_rows(rec, {k: v[run.sent :] for k, v in item.rows.items()}, run.sent)
+            log_meta(rec, item.meta)
+        if item.horizon is not None and item.rows is not None:
+            rec.send_blueprint(blueprint(horizon=True), make_active=False, make_default=True)
+            log_horizon(rec, item.rows, item.horizon)
+        self.streamed_chunks[item.name] = run.chunks
+        if run.partial is None:
+            rec.flush()
+            rec.disconnect()
+            return
+        final = run.partial.with_name(f"{self.experiment}-{run.seq:03d}-{_slug(item.name)}.rrd")
         try:
-            if self.kind == "connect" and not _listening(self.url or DEFAULT_CONNECT_URL):
-                if not self.dropped:
-                    print(
-                        f"rerun: nothing listens at {self.url}; traces are dropped",
-                        file=sys.stderr,
-                    )
-                self.dropped.append(name)
-                return
-            rec = rr.RecordingStream(
-                APP_ID, recording_id=f"{self.experiment}/{name}/{uuid.uuid4().hex[:8]}"
-            )
-            rec.set_log_time_enabled(False)  # `t` and `tick` are the timelines; ~14 % smaller
-            if self._file is not None:
+            rec.disconnect()  # rerun writes the footer
+            _check_whole(run.partial)
+            os.replace(run.partial, final)
+        except (OSError, RuntimeError) as exc:
+            run.partial.unlink(missing_ok=True)
+            self._lose(item.name, exc)
+            return
+        self.saved.append(item.name)
+        self.files.append(final)
 
-                def content(rec: Any) -> None:
-                    rec.send_blueprint(layout, make_active=False, make_default=True)
-                    log(rec)
-
-                self._save(name, encode(rec, content))
-            else:
-                rec.connect_grpc(self.url, default_blueprint=layout)
-                log(rec)
-                rec.disconnect()
-        finally:
-            with self._lock:
-                self.cost.runs += 1
-                self.cost.ticks += ticks
-                self.cost.worker_s += time.perf_counter() - wall
-                self.cost.worker_cpu_s += time.thread_time() - cpu
-
-    def _save(self, name: str, data: bytes) -> None:
-        """Append one run to the target (worker thread; never raises, says what it lost)."""
-        assert self._file is not None
-        try:
-            self._file.append(split_stream(data))
-            self.saved.append(name)
-        except ValueError as exc:
-            # Framing this module does not know (another rerun version): the run is still a
-            # complete .rrd of its own, so it is kept beside the target.
-            beside = self._file.path.with_name(f"{self._file.path.stem}.{_slug(name)}.rrd")
-            try:
-                write_whole(beside, data)
-                print(f"rerun: run {name!r} kept as {beside} ({exc})", file=sys.stderr)
-            except OSError as err:
-                self._lose(name, err)
-        except OSError as exc:
-            self._lose(name, exc)
+    def _abandon(self, run: _Run) -> None:
+        """A live run that never ended: the viewer keeps what it got, the folder nothing."""
+        if run.rec is not None:
+            run.rec.disconnect()
+        if run.partial is not None:
+            run.partial.unlink(missing_ok=True)
 
     def _lose(self, name: str, exc: Exception) -> None:
-        assert self._file is not None
+        folder = self.target.folder if self.target else None
         held = f"{len(self.saved)} earlier run(s) are" if self.saved else "nothing is"
-        message = f"rerun: run {name!r} not saved ({exc}); {held} in {self._file.path}"
+        message = f"rerun: run {name!r} not saved ({exc}); {held} in {folder}"
         print(message, file=sys.stderr)
         self.lost.append(message)
 
+    # --- the caller's side again -------------------------------------------------------
+
     def log_text(self, title: str, text: str) -> None:
-        """The experiment's printed table, beside the runs (served stream or its own run)."""
+        """The experiment's printed table, beside the runs (served stream only)."""
         if self._server is not None:
             import rerun as rr
 
             self._server.log(f"/{_slug(title)}", rr.TextDocument(text), static=True)
 
     def close(self, timeout_s: float = 30.0) -> str | None:
-        """Finish writing; returns what was written (path or URL), or None.
+        """Finish writing; returns what was written (folder or URL), or None.
 
         A served stream stays up until `stop()`, so a viewer can still connect.
         """
-        if self._pool is None:
+        if self._thread is None:
             return None
-        deadline = time.monotonic() + timeout_s
-        for future in self._futures:
-            try:
-                future.result(timeout=max(0.0, deadline - time.monotonic()))
-            except Exception as exc:  # the experiment's figures stand even if a trace is lost
-                print(f"rerun: a trace was not written: {exc!r}", file=sys.stderr)
-        self._pool.shutdown(wait=False)
-        if self._file is not None:
-            if not self.saved:
-                return None
-            why = self._file.finish()
-            if why is not None:
-                print(
-                    f"rerun: {self._file.path} holds all {len(self.saved)} saved run(s) but no "
-                    f"index ({why}); rerun reads it by scanning",
-                    file=sys.stderr,
-                )
-            return str(self._file.path)
+        if self._unwatch is not None:
+            self._unwatch()
+            self._unwatch = None
+        self._queue.put(None)
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            print(f"rerun: traces still being written after {timeout_s:g} s", file=sys.stderr)
+        self._thread = None
+        if self.kind == "save":
+            return str(self.target.folder) if self.saved and self.target else None
         if self.kind == "connect" and self.dropped and len(self.dropped) == len(self.recorded):
             return None
         return self.url
@@ -356,6 +480,15 @@ class TraceSink:
         if self._server is not None:
             self._server.disconnect()
             self._server = None
+
+
+def _check_whole(path: Path) -> None:
+    """RuntimeError unless the file reads back with rerun's footer (a full disk cuts it)."""
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer": what the check is for
+        RrdReader(str(path)).store()
 
 
 def _listening(url: str) -> bool:

@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike
 from protocol.description import ARM_JOINTS, ArmDescription
 
 from ..control._validation import FloatArray
+from ..rerun_args import Target
 from ..traces import GROUPS, TraceSink, log_trace
 from .metrics import ArmRun
 
@@ -190,7 +191,9 @@ def log_arm_run(rec: Any, run: ArmRun, chain: Chain, meta: dict[str, Any]) -> No
 class ArmTraceSink(TraceSink):
     """`TraceSink` whose recordings also show the arm in 3D (same targets, same threading)."""
 
-    def __init__(self, target: str | None, experiment: str, description: ArmDescription) -> None:
+    live = False  # an arm run is several loop traces joined: logged whole when it ends
+
+    def __init__(self, target: Target | None, experiment: str, description: ArmDescription) -> None:
         super().__init__(target, experiment)
         self.chain = Chain.of(description)
 

@@ -41,6 +41,7 @@ from protocol.description import ArmDescription
 from protocol.lab import LAB_PORT, ImpairmentSpec
 from protocol.wire import ErrorState, Mode
 
+from .. import rerun_args
 from ..arm.controllers import (
     Record,
     StateFeedback,
@@ -895,7 +896,7 @@ def common_parser() -> argparse.ArgumentParser:
     common.add_argument("--clock", choices=("virtual", "realtime"), default="virtual")
     common.add_argument("--rate-hz", type=float, default=100.0, help="host loop rate")
     common.add_argument("--json", type=Path, help="write the result here")
-    common.add_argument("--rerun", help="save:PATH.rrd | serve | connect[:URL]")
+    rerun_args.add_args(common)
     return common
 
 
@@ -943,7 +944,7 @@ def add_parser(
     subparsers: Any, parents: Sequence[argparse.ArgumentParser] = ()
 ) -> argparse.ArgumentParser:
     """`arm <hover|track|payload|delay>` under `python -m client`'s sub-parsers; `parents` are
-    its common options (--host, --lab-host, --lab-port, --clock, --rate-hz, --json, --rerun).
+    its common options (--host, --lab-host, --lab-port, --clock, --rate-hz, --json, rerun's flags).
     The chosen sub-command lands in `args.arm_experiment`; `run(args)` does the rest."""
     arm = subparsers.add_parser("arm", help=DESCRIPTION, description=DESCRIPTION)
     sub = arm.add_subparsers(dest="arm_experiment", required=True)
@@ -984,7 +985,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     lab = await ArmLab.open(
         args.host, args.lab_host, args.lab_port, args.clock, getattr(args, "lab_token", None)
     )
-    sink = ArmTraceSink(args.rerun, f"arm-{experiment}", lab.description)
+    sink = ArmTraceSink(rerun_args.target(args), f"arm-{experiment}", lab.description)
     progress = _progress(sys.stderr.isatty() and args.json is None)
     try:
         ctx = Context(lab, settings, sink, progress)

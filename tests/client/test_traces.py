@@ -7,6 +7,7 @@ import pyarrow as pa
 import pytest
 
 from client.loop import Trace
+from client.rerun_args import Target
 from client.traces import TraceSink
 from protocol.wire import ErrorState
 
@@ -27,9 +28,9 @@ def fake_trace(n: int, offset: float) -> Trace:
     return t
 
 
-def read_scalars(path: str, recording_id: str, entity: str) -> np.ndarray:
+def read_scalars(path: str, entity: str) -> np.ndarray:
     reader = rerun_chunk.RrdReader(path)
-    store = next(s for s in reader.recordings() if s.recording_id == recording_id)
+    (store,) = reader.recordings()
     chunks = (
         reader.stream(store=store)
         .filter(content=entity, is_static=False, components="Scalars:scalars")
@@ -40,51 +41,52 @@ def read_scalars(path: str, recording_id: str, entity: str) -> np.ndarray:
     return values.flatten().to_numpy().reshape(len(table), -1)
 
 
-def test_each_run_is_a_recording_with_every_sample(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    path = tmp_path / "runs.rrd"
-    sink = TraceSink(f"save:{path}", "test")
+def test_each_run_is_a_whole_file_with_every_sample(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    sink = TraceSink(Target.save(tmp_path), "test")
     sink.record("a", fake_trace(120, 0.0))
     sink.record("b", fake_trace(80, 1000.0))
-    assert sink.close() == str(path)
-    recordings = rerun_chunk.RrdReader(str(path)).recordings()
-    ids = sorted(r.recording_id for r in recordings)
-    assert len(ids) == 2 and ids[0].startswith("test/a/") and ids[1].startswith("test/b/")
-    for rid, n, offset in ((ids[0], 120, 0.0), (ids[1], 80, 1000.0)):
-        q = read_scalars(str(path), rid, "/signals/position")
+    assert sink.close() == str(tmp_path)
+    files = sorted(tmp_path.iterdir())
+    assert [f.name for f in files] == ["test-001-a.rrd", "test-002-b.rrd"]  # no partial left
+    for path, n, offset in ((files[0], 120, 0.0), (files[1], 80, 1000.0)):
+        rerun_chunk.RrdReader(str(path)).store()  # the footer is there: the file is whole
+        q = read_scalars(str(path), "/signals/position")
         assert q.shape == (n, 7)
         assert q[0, 0] == offset and q[-1, 0] == offset + n - 1
         for entity in ("/signals/velocity", "/signals/reference", "/signals/command"):
-            assert read_scalars(str(path), rid, entity).shape == (n, 7)
-        assert read_scalars(str(path), rid, "/timing/rtt_ms").shape == (n, 1)
+            assert read_scalars(str(path), entity).shape == (n, 7)
+        assert read_scalars(str(path), "/timing/rtt_ms").shape == (n, 1)
 
 
-def test_a_run_in_an_unknown_framing_is_kept_whole_beside_the_target(
-    tmp_path, monkeypatch, capsys
-) -> None:  # type: ignore[no-untyped-def]
+def test_a_run_the_disk_cannot_hold_is_lost_alone(tmp_path, monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]
     import client.traces as traces
 
-    def unknown(data: bytes) -> None:
-        raise ValueError("not an RRD stream (another rerun version)")
+    checked: list[str] = []
+    real = traces._check_whole
 
-    monkeypatch.setattr(traces, "split_stream", unknown)
-    path = tmp_path / "runs.rrd"
-    sink = TraceSink(f"save:{path}", "test")
-    sink.record("a", fake_trace(40, 0.0))
-    assert sink.close() is None and not path.exists()
-    beside = tmp_path / "runs.a.rrd"
-    assert f"kept as {beside}" in capsys.readouterr().err
-    (store,) = rerun_chunk.RrdReader(str(beside)).recordings()
-    assert read_scalars(str(beside), store.recording_id, "/signals/position").shape == (40, 7)
+    def full_on_the_second(path):  # type: ignore[no-untyped-def]
+        checked.append(path.name)
+        if len(checked) == 2:
+            raise OSError(28, "No space left on device")
+        real(path)
+
+    monkeypatch.setattr(traces, "_check_whole", full_on_the_second)
+    sink = TraceSink(Target.save(tmp_path), "test")
+    for name in ("a", "b", "c"):
+        sink.record(name, fake_trace(40, 0.0))
+    sink.close()
+    assert sink.saved == ["a", "c"]
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["test-001-a.rrd", "test-003-c.rrd"]
+    assert "run 'b' not saved" in capsys.readouterr().err
 
 
 def test_an_mpc_run_carries_the_horizon_it_predicted_at_every_tick(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    path = tmp_path / "mpc.rrd"
-    sink = TraceSink(f"save:{path}", "test")
+    sink = TraceSink(Target.save(tmp_path), "test")
     trace = fake_trace(30, 0.0)
     horizon = np.array([[0.01 * (k + j) for j in range(6)] for k in range(30)])
     sink.record("mpc", trace, horizon=horizon)
-    assert sink.close() == str(path)
-    reader = rerun_chunk.RrdReader(str(path))
+    assert sink.close() == str(tmp_path)
+    reader = rerun_chunk.RrdReader(str(tmp_path / "test-001-mpc.rrd"))
     (store,) = reader.recordings()
     chunks = (
         reader.stream(store=store)
