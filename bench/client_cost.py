@@ -192,9 +192,10 @@ def _trace(ticks: int, rng: np.random.Generator) -> Any:
 
 
 def _sink(runs: int, ticks: int, rng: np.random.Generator, tmp: Path) -> Row:
+    from client.rerun_args import Target
     from client.traces import TraceSink
 
-    sink = TraceSink(f"save:{tmp / 'sink.rrd'}", "bench")
+    sink = TraceSink(Target.save(tmp / "sink"), "bench")
     trace = _trace(ticks, rng)
     record_us: list[float] = []
     t0 = time.perf_counter()
@@ -205,7 +206,7 @@ def _sink(runs: int, ticks: int, rng: np.random.Generator, tmp: Path) -> Row:
     sink.close()
     wall = time.perf_counter() - t0
     cost = sink.cost.summary()
-    size = (tmp / "sink.rrd").stat().st_size if (tmp / "sink.rrd").exists() else 0
+    size = sum(f.stat().st_size for f in (tmp / "sink").glob("*.rrd"))
     return {
         "name": "TraceSink.record (batched, background)",
         "kind": "logging",

@@ -1,5 +1,6 @@
 """`make demo`: an emulator (double integrator, realtime clock), the lesson's sweep over the
-socket, the table, and the traces in runs/demo.rrd — then the emulator is stopped."""
+socket, the table, and the traces in runs/demo/ (one .rrd per run) — then the emulator is
+stopped."""
 
 from __future__ import annotations
 
@@ -66,8 +67,8 @@ def main() -> int:
                 clock,
                 "--json",
                 str(runs / "demo.json"),
-                "--rerun",
-                f"save:{runs / 'demo.rrd'}",
+                "--save",
+                str(runs / "demo"),
             ]
         )
     finally:

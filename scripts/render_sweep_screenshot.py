@@ -132,7 +132,7 @@ def run_sweep(rrd: Path, table: Path) -> None:
     with emulator(lab_port):
         client_main(
             ["sweep", "--host", ARM_IP, "--lab-port", str(lab_port), "--clock", "virtual",
-             "--json", str(table), "--rerun", f"save:{rrd}"]
+             "--json", str(table), "--save", str(rrd)]
         )  # fmt: skip
 
 
@@ -143,6 +143,8 @@ def run_sweep(rrd: Path, table: Path) -> None:
 class Run:
     name: str
     """`R=<r>/step` or `R=<r>/delay=<ms>ms`, as the sweep named it."""
+    path: Path
+    """The run's own .rrd (the sweep writes one per run)."""
     store: Any
     t: np.ndarray
     q: np.ndarray
@@ -153,12 +155,17 @@ def read_runs(rrd: Path) -> list[Run]:
     import pyarrow as pa
     from rerun.chunk import RrdReader
 
-    reader = RrdReader(str(rrd))
     runs = []
-    for store in reader.recordings():
-        parts = store.recording_id.split("/")
-        if len(parts) < 4:
-            continue
+    for path in sorted(rrd.glob("*.rrd")):
+        reader = RrdReader(str(path))
+        (store,) = reader.recordings()
+        (doc,) = (
+            reader.stream(store=store)
+            .filter(content="/run", is_static=True, components="TextDocument:text")
+            .to_chunks()
+        )
+        text = doc.to_record_batch().column("TextDocument:text").to_pylist()[0][0]
+        name = text.splitlines()[0].removeprefix("run: ")  # the run's table starts with its name
         signals = {}
         for entity in ("/signals/position", "/signals/command"):
             chunks = (
@@ -171,7 +178,7 @@ def read_runs(rrd: Path) -> list[Run]:
             t = table.column("t").to_numpy().astype("timedelta64[ns]").astype(np.int64) / 1e9
             signals[entity] = (t, values.reshape(len(table), -1)[:, 0])
         t, q = signals["/signals/position"]
-        runs.append(Run("/".join(parts[1:3]), store, t, q, signals["/signals/command"][1]))
+        runs.append(Run(name, path, store, t, q, signals["/signals/command"][1]))
     return runs
 
 
@@ -265,7 +272,7 @@ def render(rrd: Path, out: Path, view: str, run_name: str, table: str | None, si
             from rerun.chunk import RrdReader
 
             rec.connect_grpc(viewer.url, default_blueprint=blueprint())
-            rec.send_chunks(RrdReader(str(rrd)).stream(store=chosen.store))
+            rec.send_chunks(RrdReader(str(chosen.path)).stream(store=chosen.store))
         rec.flush(timeout_sec=30.0)
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_bytes(rendered(viewer, size))
@@ -274,7 +281,9 @@ def render(rrd: Path, out: Path, view: str, run_name: str, table: str | None, si
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--rrd", type=Path, default=ROOT / "runs" / "sweep.rrd")
+    p.add_argument(
+        "--rrd", type=Path, default=ROOT / "runs" / "sweep", help="the sweep's --save folder"
+    )
     p.add_argument("--json", type=Path, help="the sweep's JSON, for the table (default: beside)")
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "images" / "sweep.png")
     p.add_argument("--view", choices=("overview", "run"), default="overview")
@@ -284,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lavapipe", type=Path, default=cache / "inerve-hil" / "lavapipe")
     p.add_argument("--gpu", action="store_true", help="use the system's Vulkan, not lavapipe")
     args = p.parse_args(argv)
-    table_json = args.json or args.rrd.with_suffix(".json")
+    table_json = args.json or args.rrd.with_name(args.rrd.name + ".json")
     if not args.rrd.exists():
         print(f"{args.rrd} does not exist: running the sweep in virtual time", file=sys.stderr)
         args.rrd.parent.mkdir(parents=True, exist_ok=True)

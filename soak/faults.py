@@ -31,7 +31,7 @@ from client.experiments.metrics import settling_time
 from client.joint_control import JointStateFeedback
 from client.lab import LabClient
 from client.loop import HostLoop
-from client.rrd_append import recording_ids
+from client.rerun_args import Target
 from client.traces import TraceSink
 from protocol.ports import free_port
 from protocol.wire import Mode
@@ -296,15 +296,15 @@ def disk_full(runs: int = 6, size_kib: int = 280, close_timeout_s: float = 30.0)
         with tiny_tmpfs(size_kib) as disk, contextlib.redirect_stderr(stderr):
             tempfile.tempdir = str(disk)
             out["disk"] = str(disk)
-            target = disk / "traces.rrd"
-            sink = TraceSink(f"save:{target}", "hardening")
+            target = disk / "traces"
+            sink = TraceSink(Target.save(target), "hardening")
             settles = asyncio.run(_step_runs(("127.0.0.1", emu.lab_port), emu.ip, runs, sink))
             out["settle_s"] = settles
             try:
                 out["close"] = f"returned {sink.close(close_timeout_s)!r}"
             except Exception as exc:
                 out["close"] = f"raised {type(exc).__name__}: {str(exc)[:200]}"
-            out["target_bytes"] = target.stat().st_size if target.exists() else None
+            out["target_bytes"] = sum(f.stat().st_size for f in target.glob("*.rrd"))
             out["recordings_in_target"] = _recordings(target)
             out["samples_in_target"] = _samples(target) if target.exists() else {}
             out["left_on_disk"] = sorted(
@@ -361,25 +361,28 @@ def disk_full_isolated(
     return out
 
 
-def _recordings(path: Path) -> list[str] | str:
-    """The recording ids rerun can read from `path` (or why it cannot)."""
-    if not path.exists() or path.stat().st_size == 0:
-        return "no file" if not path.exists() else "empty file"
+def _recordings(folder: Path) -> list[str] | str:
+    """The recording ids rerun can read from the folder's .rrd files (or why it cannot)."""
+    from rerun.chunk import RrdReader
+
+    files = sorted(folder.glob("*.rrd"))
+    if not files:
+        return "no file"
     try:
-        return recording_ids(path)
+        return [s.recording_id for f in files for s in RrdReader(str(f)).recordings()]
     except Exception as exc:
         return f"unreadable: {type(exc).__name__}: {exc}"
 
 
-def _samples(path: Path) -> dict[str, int]:
-    """Rows of `/signals/position` per recording in `path` (a run's ticks, if complete)."""
+def _samples(folder: Path) -> dict[str, int]:
+    """Rows of `/signals/position` per recording in the folder (a run's ticks, if complete)."""
     import warnings
 
     from rerun.chunk import RrdReader
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # an index-free file is scanned, with a warning
-        reader = RrdReader(str(path))
+        readers = [RrdReader(str(f)) for f in sorted(folder.glob("*.rrd"))]
         return {
             store.recording_id: sum(
                 c.num_rows
@@ -387,5 +390,6 @@ def _samples(path: Path) -> dict[str, int]:
                 .filter(content="/signals/position", is_static=False)
                 .to_chunks()
             )
+            for reader in readers
             for store in reader.recordings()
         }

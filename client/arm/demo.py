@@ -1,7 +1,8 @@
 """`make demo-arm` / `python -m client.arm.demo`: the coupled-arm experiments against a live
 emulator — an emulator subprocess (`--plant wxai`, realtime clock, 127.0.0.1, a free lab port),
 `arm hover`, `track`, `payload` and `delay` over its sockets, one table each, JSON in
-runs/arm-<experiment>.json and rerun recordings (the arm in 3D) in runs/arm-<experiment>.rrd;
+runs/arm-<experiment>.json and rerun recordings (the arm in 3D, one .rrd per run) in
+runs/arm-<experiment>/;
 then the emulator is stopped. `DEMO_CLOCK=virtual` runs the same in lockstep virtual time.
 """
 
@@ -46,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
                     clock,
                     "--json",
                     str(runs / f"arm-{name}.json"),
-                    "--rerun",
-                    f"save:{runs / f'arm-{name}.rrd'}",
+                    "--save",
+                    str(runs / f"arm-{name}"),
                 ]
             )
     finally:

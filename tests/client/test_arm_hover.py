@@ -26,11 +26,11 @@ Emulator = Callable[..., Any]
 
 
 async def test_hover_against_a_shoulder_step(emulator: Emulator, tmp_path: Path) -> None:
-    out, rrd = tmp_path / "hover.json", tmp_path / "hover.rrd"
+    out, rrd = tmp_path / "hover.json", tmp_path / "hover"
     async with emulator("--plant", "wxai", "--clock", "virtual", "--payload-kg", "0.2") as daemon:
         host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
         argv = ["hover", "--host", host, "--lab-host", lab_host, "--lab-port", str(lab_port)]
-        argv += ["--json", str(out), "--rerun", f"save:{rrd}"]
+        argv += ["--json", str(out), "--save", str(rrd)]
         await asyncio.to_thread(arm_main, argv)
     result = json.loads(out.read_text())
     rows = {row["controller"]: row for row in result["rows"]}
@@ -60,10 +60,11 @@ async def test_hover_against_a_shoulder_step(emulator: Emulator, tmp_path: Path)
     for row in rows.values():
         assert row["peak_deviation_rad"][2] < 0.001
     # Every run is a recording with the arm in 3D (a transform per link, per tick).
-    reader = rerun_chunk.RrdReader(str(rrd))
-    recordings = reader.recordings()
-    assert len(recordings) == 3
-    for store in recordings:
+    files = sorted(rrd.glob("*.rrd"))
+    assert len(files) == 3
+    for path in files:
+        reader = rerun_chunk.RrdReader(str(path))
+        (store,) = reader.recordings()
         entities = {c.entity_path for c in reader.stream(store=store).to_chunks()}
         assert "/arm/base_link/link_1/link_2/link_3/link_4/link_5/link_6" in entities
         assert "/arm_ref/base_link/link_1" in entities

@@ -42,10 +42,11 @@ async def cli(*argv: str) -> float:
     return time.monotonic() - start
 
 
-def positions(path: Path, run: str) -> np.ndarray:
-    """Joint 0's recorded positions of the recording whose id names `run`, in tick order."""
+def positions(folder: Path, run: str) -> np.ndarray:
+    """Joint 0's recorded positions in the file of the run named `run`, in tick order."""
+    (path,) = folder.glob(f"augmented-*-{run.replace('/', '_').replace('=', '_')}.rrd")
     reader = rerun_chunk.RrdReader(str(path))
-    store = next(s for s in reader.recordings() if f"/{run}/" in s.recording_id)
+    (store,) = reader.recordings()
     chunks = (
         reader.stream(store=store)
         .filter(content="/signals/position", is_static=False, components="Scalars:scalars")
@@ -57,10 +58,10 @@ def positions(path: Path, run: str) -> np.ndarray:
 
 
 async def test_augmented_settles_where_naive_diverges(emulator: Emulator, tmp_path: Path) -> None:
-    out, rrd = tmp_path / "augmented.json", tmp_path / "augmented.rrd"
+    out, rrd = tmp_path / "augmented.json", tmp_path / "augmented"
     async with emulator(*VIRTUAL) as daemon:
         await cli("augmented", "--delay-ms", "80", *target(daemon), "--json", str(out),
-                  "--rerun", f"save:{rrd}")  # fmt: skip
+                  "--save", str(rrd))  # fmt: skip
     result = json.loads(out.read_text())
     d = result["delay_ticks"]
     assert d == 8
@@ -135,9 +136,9 @@ async def test_rerun_connect_to_nobody_does_not_stall(emulator: Emulator, tmp_pa
     dead = f"rerun+http://127.0.0.1:{free_port()}/proxy"
     async with emulator(*VIRTUAL) as daemon:
         # The baseline imports rerun and writes traces too: only the 5 s blocks would differ.
-        saved = await cli("augmented", *target(daemon), "--rerun", f"save:{tmp_path / 'a.rrd'}")
+        saved = await cli("augmented", *target(daemon), "--save", str(tmp_path / "a"))
         out = tmp_path / "dead.json"
-        connected = await cli("augmented", *target(daemon), "--rerun", f"connect:{dead}",
+        connected = await cli("augmented", *target(daemon), "--connect", "--url", dead,
                               "--json", str(out))  # fmt: skip
     result = json.loads(out.read_text())
     assert len(result["rerun_dropped"]) == 3  # every run, each without rerun's 5 s block

@@ -60,7 +60,7 @@ async def test_effort_command_beyond_the_configured_limit_is_clipped(emulator) -
 
 @pytest.mark.slow
 async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # type: ignore[no-untyped-def]
-    out, rrd = tmp_path / "mpc.json", tmp_path / "mpc.rrd"
+    out, rrd = tmp_path / "mpc.json", tmp_path / "mpc"
     async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
         host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
         # The CLI owns its event loop; run it in a thread so this loop keeps serving the daemon.
@@ -76,8 +76,8 @@ async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # ty
                 str(lab_port),
                 "--json",
                 str(out),
-                "--rerun",
-                f"save:{rrd}",
+                "--save",
+                str(rrd),
                 "--no-progress",
             ],
         )
@@ -129,13 +129,10 @@ async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # ty
     assert sweep["matches_from_N"] == 34
 
     # The traces: every run, and for each MPC run the horizon it predicted at every tick.
-    reader = rerun_chunk.RrdReader(str(rrd))
-    stores = {s.recording_id.split("/delay=")[0]: s for s in reader.recordings()}
-    assert len(reader.recordings()) == len(result["rows"]) + 2
-    for name, predicted in (("mpc/step=0.05", True), ("lqr aggressive/step=0.05", False)):
-        chunks = (
-            reader.stream(store=stores[f"mpc/{name}"])
-            .filter(content="/horizon/predicted", is_static=False)
-            .to_chunks()
-        )
+    # One file per run, named after it: mpc-<n>-<run, slugged>.rrd.
+    files = {f.stem.split("-", 2)[2].split("_delay_")[0]: f for f in rrd.glob("*.rrd")}
+    assert len(list(rrd.glob("*.rrd"))) == len(result["rows"]) + 2
+    for name, predicted in (("mpc_step_0.05", True), ("lqr_aggressive_step_0.05", False)):
+        reader = rerun_chunk.RrdReader(str(files[name]))
+        chunks = reader.stream().filter(content="/horizon/predicted", is_static=False).to_chunks()
         assert sum(c.num_rows for c in chunks) == (300 if predicted else 0)

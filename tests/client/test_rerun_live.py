@@ -20,9 +20,10 @@ from typing import Any
 
 import pytest
 
-from client.rrd_append import rerun_cli
 from client.traces import GROUPS
 from protocol.ports import free_port
+
+from .test_rerun_stream import rerun_cli
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
@@ -99,7 +100,7 @@ async def test_served_history_reaches_a_viewer_started_after_the_run(
     pulled = tmp_path / "pulled.rrd"
     async with emulator(*VIRTUAL) as daemon:
         cli = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "client", "bryson", *target(daemon), "--rerun", f"serve:{port}",
+            sys.executable, "-m", "client", "bryson", *target(daemon), "--serve", "--url", url,
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
         )  # fmt: skip
         assert cli.stdout is not None
@@ -136,8 +137,9 @@ async def test_connect_delivers_to_a_listening_viewer(emulator: Emulator, tmp_pa
                 [
                     "bryson",
                     *target(daemon),
-                    "--rerun",
-                    f"connect:rerun+http://127.0.0.1:{port}/proxy",
+                    "--connect",
+                    "--url",
+                    f"rerun+http://127.0.0.1:{port}/proxy",
                 ],
             )
         await until(lambda: complete(live), 30, "the run in the viewer")

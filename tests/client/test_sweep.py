@@ -20,7 +20,7 @@ LESSON = {  # R: (K, settle_s, peak_u, critical_delay_ms), as printed in the les
 @pytest.mark.slow
 async def test_sweep_reproduces_the_lesson_table(emulator, tmp_path) -> None:  # type: ignore[no-untyped-def]
     out = tmp_path / "sweep.json"
-    rrd = tmp_path / "sweep.rrd"
+    rrd = tmp_path / "sweep"
     async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
         host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
         # The CLI owns its event loop; run it in a thread so this loop keeps serving the daemon.
@@ -38,8 +38,8 @@ async def test_sweep_reproduces_the_lesson_table(emulator, tmp_path) -> None:  #
                 str(lab_port),
                 "--json",
                 str(out),
-                "--rerun",
-                f"save:{rrd}",
+                "--save",
+                str(rrd),
             ],
         )
     result = json.loads(out.read_text())
@@ -54,7 +54,7 @@ async def test_sweep_reproduces_the_lesson_table(emulator, tmp_path) -> None:  #
     bryson = rows[0.015625]
     assert round(bryson["wn_rad_s"], 1) == 12.6
     assert round(bryson["zeta"], 2) == 0.77
-    assert rrd.stat().st_size > 0
+    assert all(f.stat().st_size > 0 for f in rrd.glob("*.rrd")) and any(rrd.glob("*.rrd"))
 
 
 def test_gains_agree_with_python_control() -> None:
