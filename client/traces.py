@@ -426,7 +426,7 @@ class TraceSink:
             os.replace(run.partial, final)
         except (OSError, RuntimeError) as exc:
             run.partial.unlink(missing_ok=True)
-            self._lose(item.name, exc)
+            self._lose(item.name, _disk_error(run.partial.parent) or exc)
             return
         self.saved.append(item.name)
         self.files.append(final)
@@ -480,6 +480,22 @@ class TraceSink:
         if self._server is not None:
             self._server.disconnect()
             self._server = None
+
+
+def _disk_error(folder: Path) -> OSError | None:
+    """Why a file came out cut, when the disk says so: rerun's file sink reports a failed write
+    only in its own log, so a small probe write asks the disk directly (ENOSPC, EIO, ...)."""
+    probe = folder / ".space-probe"
+    try:
+        with open(probe, "wb") as f:
+            f.write(bytes(64 * 1024))
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:
+        return exc
+    finally:
+        probe.unlink(missing_ok=True)
+    return None
 
 
 def _check_whole(path: Path) -> None:

@@ -19,11 +19,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from test_rerun_stream import rerun_cli  # tests/client is on the path (rootdir import mode)
 
 from client.traces import GROUPS
 from protocol.ports import free_port
-
-from .test_rerun_stream import rerun_cli
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 

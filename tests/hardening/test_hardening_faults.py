@@ -121,9 +121,10 @@ def test_the_experiment_keeps_controlling_when_the_disk_fills(disk_full: dict[st
 def test_traces_recorded_before_the_disk_filled_are_kept(disk_full: dict[str, Any]) -> None:
     kept = disk_full["recordings_in_target"]
     assert isinstance(kept, list), kept
-    runs = sorted(int(r.split("/")[1].removeprefix("run")) for r in kept)
+    runs = sorted(int(r.split("/")[1]) - 1 for r in kept)  # hardening/<n from 1>/<uuid>
     unsaved = sum("not saved" in m for m in disk_full["messages"])
     # Every run up to the fault is in the target, each with every tick it recorded.
     assert len(runs) >= 2 and runs == list(range(RUNS - unsaved)), (runs, unsaved)
     assert sorted(disk_full["samples_in_target"].values()) == [TICKS] * len(runs)
-    assert disk_full["left_on_disk"] == ["traces.rrd"], "no partial file is left behind"
+    files = [f"traces/hardening-{k + 1:03d}-run{k}.rrd" for k in runs]
+    assert disk_full["left_on_disk"] == files, "one whole file per run, no partial left behind"
