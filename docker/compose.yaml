@@ -103,7 +103,7 @@ services:
       <<: *build
       target: client
     profiles: [rerun]
-    # gRPC proxy on 9876 (clients: --rerun connect:rerun+http://rerun:9876/proxy) and the web
+    # gRPC proxy on 9876 (clients: --connect --url rerun+http://rerun:9876/proxy) and the web
     # viewer on 9090; on a Linux host, open http://<this container's address>:9090.
     command: rerun --serve-web --bind 0.0.0.0 --port 9876 --web-viewer-port 9090
 
