@@ -8,7 +8,7 @@ In this process, no sockets, each call timed on its own (`perf_counter_ns`), aft
   the wire codecs the driver runs every tick (encode the input, decode the output);
 * gains: `client.control.dlqr` on the double integrator at 100 Hz and on a random
   controllable 12×12 / 12×6 system;
-* rerun logging: `client.traces.TraceSink` (`save:` to a temporary file) times its
+* rerun logging: `client.traces.TraceSink` (`--save` to a temporary folder) times its
   `record()` on the caller's thread and its background write; beside it, the same signals
   logged tick by tick with `rr.log` (four 7-joint series and two timing scalars per tick, the
   recording saved to a file), whose cost falls on the loop thread at every tick.
