@@ -50,6 +50,7 @@ STREAM_PERIOD_S = 0.05
 MAX_LIVE = 4
 """Live runs never recorded (a segment an experiment joins into a longer run, a run an error
 cut short) are abandoned beyond this many, oldest first."""
+BEGIN = "begin"
 ROW_KEYS = ("t", "q", "qd", "reference", "command", "rtt_ms", "lateness_ms")
 
 
@@ -211,6 +212,9 @@ class _Run:
     """None: dropped (nothing listens at `connect`)."""
     trace: Trace | None = None
     sent: int = 0
+    """Rows sent while live, over every segment."""
+    segment_start: int = 0
+    """Of those, the rows of the segments before `trace` (a joined run's offset)."""
     partial: Path | None = None
     chunks: int = 0
     """Times new rows were sent while the run was live."""
@@ -225,6 +229,8 @@ class _Finish:
     horizon: np.ndarray | None
     log: Callable[[Any], None] | None = None
     layout: Any = None
+    rest: Callable[[Any], None] | None = None
+    """With `log`: what to log instead when the run's rows were streamed while it ran."""
     ticks: int = 0
     start: float = field(default_factory=time.perf_counter)
 
@@ -233,7 +239,11 @@ class TraceSink:
     """Where an experiment's traces go; `None` target: nowhere (and no rerun import)."""
 
     live = True
-    """Stream every Trace made while the sink is open (a subclass logging its own runs: off)."""
+    """Stream every Trace made while the sink is open."""
+    joins_traces = False
+    """Runs are made of several traces (an experiment joining segments into one run): a run
+    starts with `begin_run()`, each Trace made until its `submit` continues it, its times
+    after the rows so far; traces made outside a run (an approach) are not streamed."""
 
     def __init__(self, target: Target | None, experiment: str) -> None:
         self.target = target
@@ -251,7 +261,7 @@ class TraceSink:
         self.kind = target.kind if target else ""
         self.url: str | None = None
         self._server: Any = None
-        self._queue: queue.Queue[_Finish | Trace | None] = queue.Queue()
+        self._queue: queue.Queue[_Finish | Trace | str | None] = queue.Queue()
         self._lock = threading.Lock()
         self._seq = 0
         self._thread: threading.Thread | None = None
@@ -280,6 +290,11 @@ class TraceSink:
         self._thread.start()
         if self.live:
             self._unwatch = watch_traces(self._queue.put)
+
+    def begin_run(self) -> None:
+        """With `joins_traces`: the next Trace starts a new run (the loop's thread: cheap)."""
+        if self._thread is not None:
+            self._queue.put(BEGIN)
 
     @property
     def serving(self) -> bool:
@@ -312,8 +327,16 @@ class TraceSink:
         with self._lock:
             self.cost.record_s += time.perf_counter() - start
 
-    def submit(self, name: str, ticks: int, log: Callable[[Any], None], layout: Any) -> None:
-        """Run `log(rec)` on the worker, into a recording of its own named after the run.
+    def submit(
+        self,
+        name: str,
+        ticks: int,
+        log: Callable[[Any], None],
+        layout: Any,
+        rest: Callable[[Any], None] | None = None,
+    ) -> None:
+        """Run `log(rec)` on the worker, into a recording of its own named after the run; with
+        `joins_traces`, `rest(rec)` instead if the run's loop rows were streamed while it ran.
 
         `log` must only read what it captured: the caller goes on with the next run.
         """
@@ -321,7 +344,7 @@ class TraceSink:
             return
         start = time.perf_counter()
         self.recorded.append(name)
-        self._queue.put(_Finish(name, None, None, {}, None, log, layout, ticks))
+        self._queue.put(_Finish(name, None, None, {}, None, log, layout, rest, ticks))
         with self._lock:
             self.cost.record_s += time.perf_counter() - start
 
@@ -330,6 +353,7 @@ class TraceSink:
     def _work(self) -> None:
         live: list[_Run] = []
         closing = False
+        begun = False  # joins_traces: `begin_run` came, the next trace opens the run
         while not closing:
             try:
                 item = self._queue.get(timeout=STREAM_PERIOD_S)
@@ -339,12 +363,23 @@ class TraceSink:
             try:
                 if item is None:
                     closing = True
+                elif isinstance(item, str):  # BEGIN
+                    while live:
+                        self._abandon(live.pop())
+                    begun = True
                 elif isinstance(item, Trace):
-                    live.append(self._open(item))
+                    if not self.joins_traces or begun:
+                        live.append(self._open(item))
+                        begun = False
+                    elif live:
+                        self._join(live[-1], item)
                     while len(live) > MAX_LIVE:
                         self._abandon(live.pop(0))
                 elif isinstance(item, _Finish):
-                    run = next((r for r in live if r.trace is item.trace), None)
+                    if self.joins_traces and item.trace is None:
+                        run = live[-1] if live else None
+                    else:
+                        run = next((r for r in live if r.trace is item.trace), None)
                     if run is not None:
                         live.remove(run)
                     self._finish(run, item)
@@ -373,7 +408,7 @@ class TraceSink:
             APP_ID, recording_id=f"{self.experiment}/{run.seq:03d}/{uuid.uuid4().hex[:8]}"
         )
         rec.set_log_time_enabled(False)  # `t` and `tick` are the timelines; ~14 % smaller
-        layout = blueprint() if layout is None else layout
+        layout = self.layout() if layout is None else layout
         if self.kind == "save":
             assert self.target is not None and self.target.folder is not None
             run.partial = self.target.folder / f".{self.experiment}-{run.seq:03d}.rrd.partial"
@@ -383,17 +418,36 @@ class TraceSink:
             rec.connect_grpc(self.url, default_blueprint=layout)
         rec.send_recording_name(recording_name(self.experiment, f"run {run.seq} (running)"))
         log_styles(rec)
+        self.log_live_start(rec)
         run.rec = rec
         return run
+
+    def _join(self, run: _Run, trace: Trace) -> None:
+        """The next segment of an open run: its rows go after what the run holds."""
+        self._stream(run)  # the segment before has ended: all of it
+        run.trace, run.segment_start = trace, run.sent
+
+    def layout(self) -> Any:
+        """The blueprint a live recording opens with."""
+        return blueprint()
+
+    def log_live_start(self, rec: Any) -> None:
+        """What a subclass logs when a live recording opens (static geometry, styles)."""
+
+    def log_live_rows(self, rec: Any, rows: dict[str, np.ndarray], start: int) -> None:
+        """New rows of a live run, `start` its first tick (a subclass adds its own views)."""
+        log_rows(rec, rows, start)
 
     def _stream(self, run: _Run) -> None:
         # A file gains nothing from a run's rows before it ends, and a chunk every 50 ms made
         # a saved run 2.4x larger than one chunk per signal: rows go to a file at the end.
         if run.rec is None or run.trace is None or run.partial is not None:
             return
-        rows = rows_of(run.trace, run.sent)
+        rows = rows_of(run.trace, run.sent - run.segment_start)
         if len(rows["t"]):
-            log_rows(run.rec, rows, run.sent)
+            # A joined segment's clock starts at 0 again: it runs on after the rows so far.
+            rows["t"] = rows["t"] + run.segment_start / run.trace.rate_hz
+            self.log_live_rows(run.rec, rows, run.sent)
             run.sent += len(rows["t"])
             run.chunks += 1
 
@@ -408,7 +462,11 @@ class TraceSink:
             return
         rec = run.rec
         rec.send_recording_name(recording_name(self.experiment, item.name))
-        if item.log is not None:
+        if item.rows is None:
+            self._stream(run)  # a joined run: its last segment's last rows
+        if item.rest is not None and run.sent:
+            item.rest(rec)
+        elif item.log is not None:
             item.log(rec)
         if item.rows is not None:
             log_rows(rec, {k: v[run.sent :] for k, v in item.rows.items()}, run.sent)

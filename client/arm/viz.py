@@ -25,7 +25,7 @@ from protocol.description import ARM_JOINTS, ArmDescription
 
 from ..control._validation import FloatArray
 from ..rerun_args import Target
-from ..traces import GROUPS, TraceSink, log_trace
+from ..traces import GROUPS, TraceSink, log_meta, log_rows, log_trace
 from .metrics import ArmRun
 
 LINK_PATHS = tuple(
@@ -127,11 +127,15 @@ def log_arm_geometry(rec: Any, root: str, chain: Chain, colour: Sequence[int]) -
     )
 
 
-def log_arm_motion(rec: Any, root: str, chain: Chain, t: FloatArray, q: FloatArray) -> None:
-    """Per tick, each link's Transform3D in its parent (as columns: one chunk per link)."""
+def log_arm_motion(
+    rec: Any, root: str, chain: Chain, t: FloatArray, q: FloatArray, start: int = 0
+) -> None:
+    """Per tick from `start`, each link's Transform3D in its parent (as columns: one chunk per
+    link)."""
     import rerun as rr
 
-    times = [rr.TimeColumn("t", duration=t), rr.TimeColumn("tick", sequence=np.arange(len(t)))]
+    ticks = np.arange(start, start + len(t))
+    times = [rr.TimeColumn("t", duration=t), rr.TimeColumn("tick", sequence=ticks)]
     for j in range(ARM_JOINTS):
         rotations = np.array(
             [chain.rotations[j] @ axis_angle_matrix(chain.axes[j], float(qk[j])) for qk in q]
@@ -168,39 +172,70 @@ def blueprint() -> Any:
     )
 
 
-def log_arm_run(rec: Any, run: ArmRun, chain: Chain, meta: dict[str, Any]) -> None:
-    """Everything of one arm run in one recording."""
+def log_arm_start(rec: Any, chain: Chain) -> None:
+    """What an arm recording holds before its first tick: axes, the two arms, styles."""
     import rerun as rr
 
-    log_trace(rec, run.trace, meta)
+    rec.log("/signals/effort", rr.SeriesLines(names=[f"j{j}" for j in range(7)]), static=True)
+    rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    log_arm_geometry(rec, "/arm", chain, ARM_COLOUR)
+    log_arm_geometry(rec, "/arm_ref", chain, REFERENCE_COLOUR)
+
+
+def log_arm_rest(rec: Any, run: ArmRun, chain: Chain, meta: dict[str, Any]) -> None:
+    """What only the finished run has: the run's table, the efforts and the reference arm."""
+    import rerun as rr
+
+    log_meta(rec, meta)
     times = [
         rr.TimeColumn("t", duration=run.t),
         rr.TimeColumn("tick", sequence=np.arange(len(run.t))),
     ]
-    rec.log("/signals/effort", rr.SeriesLines(names=[f"j{j}" for j in range(7)]), static=True)
     rec.send_columns(
         "/signals/effort", indexes=times, columns=rr.Scalars.columns(scalars=run.effort)
     )
-    rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    log_arm_geometry(rec, "/arm", chain, ARM_COLOUR)
-    log_arm_geometry(rec, "/arm_ref", chain, REFERENCE_COLOUR)
-    log_arm_motion(rec, "/arm", chain, run.t, run.q)
     log_arm_motion(rec, "/arm_ref", chain, run.t, run.q_ref)
 
 
-class ArmTraceSink(TraceSink):
-    """`TraceSink` whose recordings also show the arm in 3D (same targets, same threading)."""
+def log_arm_run(rec: Any, run: ArmRun, chain: Chain, meta: dict[str, Any]) -> None:
+    """Everything of one arm run in one recording."""
+    log_trace(rec, run.trace, meta)
+    log_arm_start(rec, chain)
+    log_arm_motion(rec, "/arm", chain, run.t, run.q)
+    log_arm_rest(rec, run, chain, meta)
 
-    live = False  # an arm run is several loop traces joined: logged whole when it ends
+
+class ArmTraceSink(TraceSink):
+    """`TraceSink` whose recordings also show the arm in 3D (same targets, same threading).
+
+    An arm run is several loop traces (segments) joined: streamed live as one recording, the
+    arm moving with the measured q; the reference arm and the efforts follow when it ends.
+    """
+
+    joins_traces = True
 
     def __init__(self, target: Target | None, experiment: str, description: ArmDescription) -> None:
+        self.chain = Chain.of(description)  # before the worker starts: it draws the arm
         super().__init__(target, experiment)
-        self.chain = Chain.of(description)
+
+    def layout(self) -> Any:
+        return blueprint()
+
+    def log_live_start(self, rec: Any) -> None:
+        log_arm_start(rec, self.chain)
+
+    def log_live_rows(self, rec: Any, rows: dict[str, np.ndarray], start: int) -> None:
+        log_rows(rec, rows, start)
+        log_arm_motion(rec, "/arm", self.chain, rows["t"], rows["q"][:, :ARM_JOINTS], start)
 
     def record_run(self, run: ArmRun, meta: dict[str, Any] | None = None) -> None:
         """Hand a finished arm run to the worker (the arrays are not modified afterwards)."""
         meta = {"run": run.name, **(meta or {})}
         chain = self.chain
         self.submit(
-            run.name, len(run.t), lambda rec: log_arm_run(rec, run, chain, meta), blueprint()
+            run.name,
+            len(run.t),
+            lambda rec: log_arm_run(rec, run, chain, meta),
+            blueprint(),
+            rest=lambda rec: log_arm_rest(rec, run, chain, meta),
         )

@@ -158,6 +158,8 @@ class ArmLab:
     lab: LabClient
     clock: str
     description: ArmDescription
+    on_run_start: Callable[[], None] | None = None
+    """Called as a measured run starts (not an approach): a live trace sink opens its recording."""
 
     @classmethod
     async def open(
@@ -247,6 +249,8 @@ class ArmLab:
             if isinstance(controller, StateFeedback):
                 self.driver.send(controller.first_command())
         joined = Trace(rate_hz)
+        if self.on_run_start is not None:  # after `joined`: the segments' traces are the run
+            self.on_run_start()
         elapsed = 0.0
         for duration, hook in segments:
             if hook is not None:
@@ -986,6 +990,7 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         args.host, args.lab_host, args.lab_port, args.clock, getattr(args, "lab_token", None)
     )
     sink = ArmTraceSink(rerun_args.target(args), f"arm-{experiment}", lab.description)
+    lab.on_run_start = sink.begin_run
     progress = _progress(sys.stderr.isatty() and args.json is None)
     try:
         ctx = Context(lab, settings, sink, progress)

@@ -180,3 +180,54 @@ def test_a_killed_client_leaves_every_finished_run_whole(tmp_path: Path) -> None
     for path, n in zip(files, (120, 80), strict=True):
         rerun_chunk.RrdReader(str(path)).store()  # footer and all: whole
         assert rows_per_signal(path) == {f"/signals/{g}": n for g in GROUPS}
+
+
+def entity_rows(path: Path, entity: str) -> int:
+    """Rows of one entity over the recordings in a file another process writes."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            reader = rerun_chunk.RrdReader(str(path))
+            return sum(
+                c.num_rows
+                for s in reader.recordings()
+                for c in reader.stream(store=s).filter(content=entity, is_static=False).to_chunks()
+            )
+        except Exception:  # not there yet, or a half-written chunk: read again later
+            return 0
+
+
+def test_an_arm_run_streams_as_one_recording_with_the_arm_moving(tmp_path: Path) -> None:
+    from client.arm.viz import LINK_PATHS, ArmTraceSink
+    from protocol.description import standard_wxai_v0
+
+    port = free_port()
+    live = tmp_path / "live.rrd"
+    link_6 = f"/arm/{LINK_PATHS[-1]}"
+    with stand_in("--save", str(live), "--port", str(port)):
+        until(listening(port), 30, "the stand-in viewer's port")
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        sink = ArmTraceSink(Target("connect", url=url), "arm", standard_wxai_v0())
+        try:
+            approach = Trace(100.0)  # before the run: not streamed
+            append_rows(approach, 20)
+            sink.begin_run()
+            first = Trace(100.0)
+            append_rows(first, 40)
+            second = Trace(100.0)  # the next segment: the same recording, after the first
+            append_rows(second, 25)
+            until(lambda: entity_rows(live, link_6) == 65, 30, "both segments' arm, live")
+            sink.submit("hover", 65, lambda rec: None, None, rest=lambda rec: None)
+        finally:
+            sink.close()
+        until(lambda: rows_per_signal(live).get("/signals/position") == 65, 30, "the run")
+        reader = rerun_chunk.RrdReader(str(live))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            runs = [s for s in reader.recordings() if s.recording_id.startswith("arm/")]
+            assert len(runs) == 1  # the approach never became a recording
+            chunks = reader.stream(store=runs[0]).filter(content=link_6).to_chunks()
+            ticks = sorted(
+                t for c in chunks for t in c.to_record_batch().column("tick").to_pylist()
+            )
+        assert ticks == list(range(65))  # the second segment's ticks follow the first's
