@@ -221,13 +221,14 @@ def hold_until_interrupted() -> None:
 def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
+    try:
+        target = rerun_args.target(args)
+    except ValueError as exc:
+        p.error(str(exc))
     if args.experiment == "arm":  # the coupled arm keeps its own sink (the 3D arm)
         asyncio.run(arm_experiments.run(args))
         return 0
-    try:
-        sink = TraceSink(rerun_args.target(args), args.experiment)
-    except ValueError as exc:
-        p.error(str(exc))
+    sink = TraceSink(target, args.experiment)
     if sink.serving:
         print(f"rerun: serving at {sink.url} (view: rerun {sink.url})", file=sys.stderr, flush=True)
     try:

@@ -57,10 +57,20 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     )
     rr.script_add_args(group)  # type: ignore[arg-type]  # a group takes add_argument too
     group.add_argument("--spawn", action="store_true", help="start a rerun viewer and stream to it")
-    for action in group._group_actions:  # rerun's help names one file; here it is a folder
+    # rerun's help texts describe `script_setup`; these say what the flags do here.
+    helps = {
+        "save": "write one DIR/<experiment>-<n>-<run>.rrd per run as it ends",
+        "serve": "host a gRPC server here (port: --url's, default 9876), held for late viewers "
+        "until Ctrl-C; view with `rerun URL`",
+        "url": f"the viewer's URL for --connect, or where --serve listens (default {DEFAULT_URL})",
+        "stdout": "not supported (several recordings would share stdout with the table)",
+        "headless": "no viewer and no traces (the default)",
+    }
+    for action in group._group_actions:
+        if action.dest in helps:
+            action.help = helps[action.dest]
         if action.dest == "save":
             action.metavar = "DIR"
-            action.help = "write one DIR/<experiment>-<n>-<run>.rrd per run as it ends"
 
 
 def target(args: argparse.Namespace) -> Target | None:

@@ -221,9 +221,9 @@ def test_an_arm_run_streams_as_one_recording_with_the_arm_moving(tmp_path: Path)
         finally:
             sink.close()
         until(lambda: rows_per_signal(live).get("/signals/position") == 65, 30, "the run")
-        reader = rerun_chunk.RrdReader(str(live))
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore")  # the stand-in's file has no footer yet
+            reader = rerun_chunk.RrdReader(str(live))
             runs = [s for s in reader.recordings() if s.recording_id.startswith("arm/")]
             assert len(runs) == 1  # the approach never became a recording
             chunks = reader.stream(store=runs[0]).filter(content=link_6).to_chunks()
