@@ -7,6 +7,9 @@ places the MuJoCo bodies, so the picture is the model's, not a drawing of it. Ea
 a line from its origin to the next joint (the palm's to the tool frame). The reference pose is
 drawn beside it as a second, translucent arm (/arm_ref), so a tracking error is visible.
 
+With the link meshes installed (`meshes`), both arms are drawn in them instead: the model's
+MJCF dressed in the meshes, through `rerun.mjcf`; the stick figure is the fallback.
+
 `ArmTraceSink` is the client's `TraceSink` with the arm added to every recording: the loop's
 signals as the sweep logs them, the reported efforts, and the two arms, on the same `t` and
 `tick` timelines, with a blueprint that shows the 3D view beside the plots.
@@ -26,6 +29,7 @@ from protocol.description import ARM_JOINTS, ArmDescription
 from ..control._validation import FloatArray
 from ..rerun_args import Target
 from ..traces import GROUPS, TraceSink, log_meta, log_rows, log_trace
+from .meshes import ARM_RGBA, REFERENCE_RGBA, MeshArm, mesh_folder
 from .metrics import ArmRun
 
 LINK_PATHS = tuple(
@@ -159,7 +163,7 @@ def blueprint() -> Any:
             rrb.Spatial3DView(
                 name="arm (orange) and its reference (blue)",
                 origin="/",
-                contents=["/arm/**", "/arm_ref/**"],
+                contents=["/arm/**", "/arm_ref/**", "/arm_mesh/**", "/arm_ref_mesh/**"],
                 eye_controls=rrb.EyeControls3D(
                     position=EYE_POSITION, look_target=EYE_TARGET, eye_up=(0.0, 0.0, 1.0)
                 ),
@@ -172,17 +176,57 @@ def blueprint() -> Any:
     )
 
 
-def log_arm_start(rec: Any, chain: Chain) -> None:
+@dataclass
+class ArmFigures:
+    """The two arms a recording shows: meshes when installed (`meshes`), else stick figures."""
+
+    chain: Chain
+    meshes: tuple[MeshArm, MeshArm] | None = None
+    """(measured, reference), or None: the stick figure."""
+
+    @classmethod
+    def of(cls, description: ArmDescription, meshes: bool = True) -> ArmFigures:
+        chain = Chain.of(description)
+        if not meshes or mesh_folder() is None:
+            return cls(chain)
+        return cls(
+            chain,
+            (
+                MeshArm(description, "/arm_mesh", ARM_RGBA),
+                MeshArm(description, "/arm_ref_mesh", REFERENCE_RGBA),
+            ),
+        )
+
+    def log_start(self, rec: Any) -> None:
+        import rerun as rr
+
+        rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        if self.meshes is not None:
+            for arm in self.meshes:
+                arm.log_model(rec)
+        else:
+            log_arm_geometry(rec, "/arm", self.chain, ARM_COLOUR)
+            log_arm_geometry(rec, "/arm_ref", self.chain, REFERENCE_COLOUR)
+
+    def log_motion(
+        self, rec: Any, reference: bool, t: FloatArray, q: FloatArray, start: int = 0
+    ) -> None:
+        if self.meshes is not None:
+            self.meshes[reference].log_motion(rec, t, q, start)
+        else:
+            root = "/arm_ref" if reference else "/arm"
+            log_arm_motion(rec, root, self.chain, t, q, start)
+
+
+def log_arm_start(rec: Any, figures: ArmFigures) -> None:
     """What an arm recording holds before its first tick: axes, the two arms, styles."""
     import rerun as rr
 
     rec.log("/signals/effort", rr.SeriesLines(names=[f"j{j}" for j in range(7)]), static=True)
-    rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    log_arm_geometry(rec, "/arm", chain, ARM_COLOUR)
-    log_arm_geometry(rec, "/arm_ref", chain, REFERENCE_COLOUR)
+    figures.log_start(rec)
 
 
-def log_arm_rest(rec: Any, run: ArmRun, chain: Chain, meta: dict[str, Any]) -> None:
+def log_arm_rest(rec: Any, run: ArmRun, figures: ArmFigures, meta: dict[str, Any]) -> None:
     """What only the finished run has: the run's table, the efforts and the reference arm."""
     import rerun as rr
 
@@ -194,15 +238,15 @@ def log_arm_rest(rec: Any, run: ArmRun, chain: Chain, meta: dict[str, Any]) -> N
     rec.send_columns(
         "/signals/effort", indexes=times, columns=rr.Scalars.columns(scalars=run.effort)
     )
-    log_arm_motion(rec, "/arm_ref", chain, run.t, run.q_ref)
+    figures.log_motion(rec, True, run.t, run.q_ref)
 
 
-def log_arm_run(rec: Any, run: ArmRun, chain: Chain, meta: dict[str, Any]) -> None:
+def log_arm_run(rec: Any, run: ArmRun, figures: ArmFigures, meta: dict[str, Any]) -> None:
     """Everything of one arm run in one recording."""
     log_trace(rec, run.trace, meta)
-    log_arm_start(rec, chain)
-    log_arm_motion(rec, "/arm", chain, run.t, run.q)
-    log_arm_rest(rec, run, chain, meta)
+    log_arm_start(rec, figures)
+    figures.log_motion(rec, False, run.t, run.q)
+    log_arm_rest(rec, run, figures, meta)
 
 
 class ArmTraceSink(TraceSink):
@@ -210,32 +254,40 @@ class ArmTraceSink(TraceSink):
 
     An arm run is several loop traces (segments) joined: streamed live as one recording, the
     arm moving with the measured q; the reference arm and the efforts follow when it ends.
+    With `meshes` (and the meshes installed) the arms are the model dressed in its link meshes.
     """
 
     joins_traces = True
 
-    def __init__(self, target: Target | None, experiment: str, description: ArmDescription) -> None:
-        self.chain = Chain.of(description)  # before the worker starts: it draws the arm
+    def __init__(
+        self,
+        target: Target | None,
+        experiment: str,
+        description: ArmDescription,
+        meshes: bool = True,
+    ) -> None:
+        # Before the worker starts: it draws the arm. Built only when traces go somewhere.
+        self.figures = ArmFigures.of(description, meshes and target is not None)
         super().__init__(target, experiment)
 
     def layout(self) -> Any:
         return blueprint()
 
     def log_live_start(self, rec: Any) -> None:
-        log_arm_start(rec, self.chain)
+        log_arm_start(rec, self.figures)
 
     def log_live_rows(self, rec: Any, rows: dict[str, np.ndarray], start: int) -> None:
         log_rows(rec, rows, start)
-        log_arm_motion(rec, "/arm", self.chain, rows["t"], rows["q"][:, :ARM_JOINTS], start)
+        self.figures.log_motion(rec, False, rows["t"], rows["q"][:, :ARM_JOINTS], start)
 
     def record_run(self, run: ArmRun, meta: dict[str, Any] | None = None) -> None:
         """Hand a finished arm run to the worker (the arrays are not modified afterwards)."""
         meta = {"run": run.name, **(meta or {})}
-        chain = self.chain
+        figures = self.figures
         self.submit(
             run.name,
             len(run.t),
-            lambda rec: log_arm_run(rec, run, chain, meta),
+            lambda rec: log_arm_run(rec, run, figures, meta),
             blueprint(),
-            rest=lambda rec: log_arm_rest(rec, run, chain, meta),
+            rest=lambda rec: log_arm_rest(rec, run, figures, meta),
         )

@@ -17,6 +17,7 @@ from typing import Any
 
 import pytest
 
+from client.arm.meshes import mesh_folder
 from client.experiments.arm import main as arm_main
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
@@ -66,6 +67,10 @@ async def test_hover_against_a_shoulder_step(emulator: Emulator, tmp_path: Path)
         reader = rerun_chunk.RrdReader(str(path))
         (store,) = reader.recordings()
         entities = {c.entity_path for c in reader.stream(store=store).to_chunks()}
-        assert "/arm/base_link/link_1/link_2/link_3/link_4/link_5/link_6" in entities
-        assert "/arm_ref/base_link/link_1" in entities
+        if mesh_folder() is None:  # the stick figure
+            assert "/arm/base_link/link_1/link_2/link_3/link_4/link_5/link_6" in entities
+            assert "/arm_ref/base_link/link_1" in entities
+        else:  # the model in its meshes, both arms posed per tick
+            assert "/arm_mesh/wxai_v0/visual_geometries/link_6/geom_0" in entities
+            assert "/arm_ref_mesh/joint_transforms/joint_5" in entities
         assert "/signals/effort" in entities

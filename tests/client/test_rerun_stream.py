@@ -197,17 +197,24 @@ def entity_rows(path: Path, entity: str) -> int:
             return 0
 
 
-def test_an_arm_run_streams_as_one_recording_with_the_arm_moving(tmp_path: Path) -> None:
+@pytest.mark.parametrize("meshes", [False, True], ids=["stick figure", "meshes"])
+def test_an_arm_run_streams_as_one_recording_with_the_arm_moving(
+    tmp_path: Path, meshes: bool
+) -> None:
+    from client.arm.meshes import mesh_folder
     from client.arm.viz import LINK_PATHS, ArmTraceSink
     from protocol.description import standard_wxai_v0
 
+    if meshes and mesh_folder() is None:
+        pytest.skip("no arm meshes installed (pip install .[meshes])")
     port = free_port()
     live = tmp_path / "live.rrd"
-    link_6 = f"/arm/{LINK_PATHS[-1]}"
+    # The last moving link: its transform is what a tick of the arm logs.
+    link_6 = "/arm_mesh/joint_transforms/joint_5" if meshes else f"/arm/{LINK_PATHS[-1]}"
     with stand_in("--save", str(live), "--port", str(port)):
         until(listening(port), 30, "the stand-in viewer's port")
         url = f"rerun+http://127.0.0.1:{port}/proxy"
-        sink = ArmTraceSink(Target("connect", url=url), "arm", standard_wxai_v0())
+        sink = ArmTraceSink(Target("connect", url=url), "arm", standard_wxai_v0(), meshes)
         try:
             approach = Trace(100.0)  # before the run: not streamed
             append_rows(approach, 20)
