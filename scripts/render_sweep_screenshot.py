@@ -1,7 +1,7 @@
 """Render a sweep's traces in rerun's headless viewer and write a PNG (docs/images/sweep.png).
 
     .venv/bin/python scripts/render_sweep_screenshot.py                 # runs the sweep if needed
-    .venv/bin/python scripts/render_sweep_screenshot.py --rrd runs/demo.rrd --view run
+    .venv/bin/python scripts/render_sweep_screenshot.py --rrd runs/demo --view run
 
 The picture is of real traces: every sample was recorded by `python -m client sweep` over UDP
 against the emulator. Without `--rrd`, or if the file is missing, the script first runs that
