@@ -1,13 +1,16 @@
 """Loop traces to rerun: one recording per run, streamed while the run fills its trace.
 
-Every `Trace` made while a sink is open becomes a live recording: the sink's own thread sends
-the rows the loop has appended so far every `STREAM_PERIOD_S` (a chunk per signal), never the
-loop's thread, which only appends to its lists. `record(name, trace)` ends the run: the rest
-of the rows, the run's table, its name. Targets (`rerun_args.Target`, from rerun's flags):
+For a viewer, every `Trace` made while a sink is open becomes a live recording: the sink's own
+thread sends the rows the loop has appended so far every `STREAM_PERIOD_S` (a chunk per
+signal), never the loop's thread, which only appends to its lists. `record(name, trace)` ends
+the run: the rest of the rows, the run's table, its name; a run still open when the next
+starts was not kept by the experiment and is named so. Targets (`rerun_args.Target`):
 
-* `save`: a folder, one `.rrd` per run written by rerun's own file sink under a hidden
-  partial name and renamed into place once rerun has written its footer and the file reads
-  back, so a crash or a full disk leaves every finished run whole (`rerun DIR/*.rrd`);
+* `save`: a folder, one `.rrd` per recorded run, written when the run ends (one chunk per
+  signal: a chunk every 50 ms made files 2.4x larger, for no viewer) by rerun's own file sink
+  under a hidden partial name, and renamed into place once rerun has written its footer and
+  the file reads back, so a crash or a full disk leaves every finished run whole
+  (`rerun DIR/*.rrd`) and nothing half-written under `*.rrd`;
 * `serve`: this process hosts a gRPC server that keeps the history for viewers that come later;
 * `connect`: a running viewer. rerun's gRPC sink blocks for about 5 s (and again on
   disconnect) when nobody listens, so each run first checks that the port answers and is
@@ -47,9 +50,6 @@ PROBE_TIMEOUT_S = 0.5
 """How long `connect` waits for a viewer's port before dropping a run (on the worker thread)."""
 STREAM_PERIOD_S = 0.05
 """How often the worker sends what live runs appended (a viewer sees a run within 0.1 s)."""
-MAX_LIVE = 4
-"""Live runs never recorded (a segment an experiment joins into a longer run, a run an error
-cut short) are abandoned beyond this many, oldest first."""
 BEGIN = "begin"
 ROW_KEYS = ("t", "q", "qd", "reference", "command", "rtt_ms", "lateness_ms")
 
@@ -367,14 +367,16 @@ class TraceSink:
                     while live:
                         self._abandon(live.pop())
                     begun = True
-                elif isinstance(item, Trace):
+                elif isinstance(item, Trace) and self.kind != "save":
                     if not self.joins_traces or begun:
+                        # Runs are sequential: one still open when the next starts has ended
+                        # without being recorded (a probe the experiment does not keep).
+                        while live:
+                            self._abandon(live.pop())
                         live.append(self._open(item))
                         begun = False
                     elif live:
                         self._join(live[-1], item)
-                    while len(live) > MAX_LIVE:
-                        self._abandon(live.pop(0))
                 elif isinstance(item, _Finish):
                     if self.joins_traces and item.trace is None:
                         run = live[-1] if live else None
@@ -439,9 +441,7 @@ class TraceSink:
         log_rows(rec, rows, start)
 
     def _stream(self, run: _Run) -> None:
-        # A file gains nothing from a run's rows before it ends, and a chunk every 50 ms made
-        # a saved run 2.4x larger than one chunk per signal: rows go to a file at the end.
-        if run.rec is None or run.trace is None or run.partial is not None:
+        if run.rec is None or run.trace is None:
             return
         rows = rows_of(run.trace, run.sent - run.segment_start)
         if len(rows["t"]):
@@ -492,11 +492,11 @@ class TraceSink:
         self.files.append(final)
 
     def _abandon(self, run: _Run) -> None:
-        """A live run that never ended: the viewer keeps what it got, the folder nothing."""
+        """A live run the experiment did not record: the viewer keeps what it got, so named."""
         if run.rec is not None:
+            name = f"run {run.seq} (not kept by the experiment)"
+            run.rec.send_recording_name(recording_name(self.experiment, name))
             run.rec.disconnect()
-        if run.partial is not None:
-            run.partial.unlink(missing_ok=True)
 
     def _lose(self, name: str, exc: Exception) -> None:
         folder = self.target.folder if self.target else None

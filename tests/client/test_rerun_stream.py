@@ -153,6 +153,7 @@ CLIENT = textwrap.dedent(
     while len(sink.saved) < 2 and time.monotonic() < deadline:
         time.sleep(0.01)
     running = Trace(100.0)
+    append_rows(running, 10)
     print("saved", *sink.saved, flush=True)
     while time.monotonic() < deadline:  # a run that never ends, until the test kills us
         append_rows(running, 1)
@@ -168,15 +169,14 @@ def test_a_killed_client_leaves_every_finished_run_whole(tmp_path: Path) -> None
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
     try:
         assert proc.stdout is not None
-        assert proc.stdout.readline().split() == [b"saved", b"a", b"b"]
-        partial = folder / ".kill-003.rrd.partial"
-        until(lambda: partial.exists() and partial.stat().st_size > 0, 30, "the live run's file")
+        assert proc.stdout.readline().split() == [b"saved", b"a", b"b"]  # c is running
     finally:
         proc.kill()  # SIGKILL mid-run: no finally, no atexit, no footer
         proc.wait(10)
     assert proc.returncode == -signal.SIGKILL
     files = sorted(folder.glob("*.rrd"))  # what `rerun DIR/*.rrd` opens
     assert [f.name for f in files] == ["kill-001-a.rrd", "kill-002-b.rrd"]
+    assert sorted(folder.iterdir()) == files  # and nothing else: no half-written run
     for path, n in zip(files, (120, 80), strict=True):
         rerun_chunk.RrdReader(str(path)).store()  # footer and all: whole
         assert rows_per_signal(path) == {f"/signals/{g}": n for g in GROUPS}
