@@ -223,7 +223,7 @@ def _sink(runs: int, ticks: int, rng: np.random.Generator, tmp: Path) -> Row:
 def _per_tick_log(ticks: int, rng: np.random.Generator, tmp: Path) -> Row:
     import rerun as rr
 
-    from client.traces import GROUPS, JOINT_NAMES
+    from client.trace_views import GROUPS, JOINT_NAMES
 
     trace = _trace(ticks, rng).arrays()
     rec = rr.RecordingStream("inerve-bench", recording_id="per-tick")

@@ -45,7 +45,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
-from client.traces import APP_ID, blueprint  # noqa: E402
+from client.trace_views import blueprint  # noqa: E402
+from client.traces import APP_ID  # noqa: E402
 from protocol.ports import free_port  # noqa: E402
 
 LAVAPIPE_PACKAGES = ("libvulkan1", "mesa-vulkan-drivers")

@@ -10,7 +10,8 @@ trajectory   Trajectory.quintic, Hold
 controllers  StateFeedback, VendorPosition, step_disturbance, trajectory_feedforward, …
 metrics      ArmRun, figures, settling_time
 mpc          hover_mpc, StateMpc: MPC on the 12-state model within the controller's limits
-viz          Chain (forward kinematics), ArmTraceSink (rerun, the arm in 3D)
+viz          Chain (forward kinematics), ArmFigures, ArmTraceSink (rerun, the arm in 3D)
+meshes       MeshArm: the model's MJCF in the link meshes (rerun.mjcf), mesh_folder
 demo         `python -m client.arm.demo`: the four experiments against a realtime emulator
 """
 

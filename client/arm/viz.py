@@ -28,7 +28,8 @@ from protocol.description import ARM_JOINTS, ArmDescription
 
 from ..control._validation import FloatArray
 from ..rerun_args import Target
-from ..traces import GROUPS, TraceSink, log_meta, log_rows, log_trace
+from ..trace_views import GROUPS, log_meta, log_rows, log_trace
+from ..traces import TraceSink
 from .meshes import ARM_RGBA, REFERENCE_RGBA, MeshArm, mesh_folder
 from .metrics import ArmRun
 

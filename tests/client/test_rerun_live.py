@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 from test_rerun_stream import rerun_cli  # tests/client is on the path (rootdir import mode)
 
-from client.traces import GROUPS
+from client.trace_views import GROUPS
 from protocol.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")

@@ -23,7 +23,8 @@ import pytest
 
 from client.loop import Trace
 from client.rerun_args import Target
-from client.traces import GROUPS, TraceSink
+from client.trace_views import GROUPS
+from client.traces import TraceSink
 from protocol.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
