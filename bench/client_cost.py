@@ -8,7 +8,7 @@ In this process, no sockets, each call timed on its own (`perf_counter_ns`), aft
   the wire codecs the driver runs every tick (encode the input, decode the output);
 * gains: `client.control.dlqr` on the double integrator at 100 Hz and on a random
   controllable 12×12 / 12×6 system;
-* rerun logging: `client.traces.TraceSink` (`save:` to a temporary file) times its
+* rerun logging: `client.traces.TraceSink` (`--save` to a temporary folder) times its
   `record()` on the caller's thread and its background write; beside it, the same signals
   logged tick by tick with `rr.log` (four 7-joint series and two timing scalars per tick, the
   recording saved to a file), whose cost falls on the loop thread at every tick.
@@ -192,9 +192,10 @@ def _trace(ticks: int, rng: np.random.Generator) -> Any:
 
 
 def _sink(runs: int, ticks: int, rng: np.random.Generator, tmp: Path) -> Row:
+    from client.rerun_args import Target
     from client.traces import TraceSink
 
-    sink = TraceSink(f"save:{tmp / 'sink.rrd'}", "bench")
+    sink = TraceSink(Target.save(tmp / "sink"), "bench")
     trace = _trace(ticks, rng)
     record_us: list[float] = []
     t0 = time.perf_counter()
@@ -205,7 +206,7 @@ def _sink(runs: int, ticks: int, rng: np.random.Generator, tmp: Path) -> Row:
     sink.close()
     wall = time.perf_counter() - t0
     cost = sink.cost.summary()
-    size = (tmp / "sink.rrd").stat().st_size if (tmp / "sink.rrd").exists() else 0
+    size = sum(f.stat().st_size for f in (tmp / "sink").glob("*.rrd"))
     return {
         "name": "TraceSink.record (batched, background)",
         "kind": "logging",
@@ -222,7 +223,7 @@ def _sink(runs: int, ticks: int, rng: np.random.Generator, tmp: Path) -> Row:
 def _per_tick_log(ticks: int, rng: np.random.Generator, tmp: Path) -> Row:
     import rerun as rr
 
-    from client.traces import GROUPS, JOINT_NAMES
+    from client.trace_views import GROUPS, JOINT_NAMES
 
     trace = _trace(ticks, rng).arrays()
     rec = rr.RecordingStream("inerve-bench", recording_id="per-tick")

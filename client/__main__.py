@@ -1,7 +1,7 @@
 """`python -m client <experiment>`: the lesson's experiments against a controller, over UDP.
 
 Each prints the lesson's table, writes the figures as JSON (`--json`), and streams every run's
-ticks to rerun (`--rerun save:PATH.rrd | serve[:PORT] | connect[:URL]`).
+ticks to rerun while it runs (rerun's own flags: `--save DIR`, `--serve`, `--connect`, `--spawn`).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
+from . import rerun_args
 from .experiments import arm as arm_experiments
 from .experiments import augmented, bryson, latency, mpc, plans, sweep
 from .experiments.joint_model import ARM_JOINT_STEP, DEFAULT_START_POSE
@@ -35,11 +36,7 @@ def parser() -> argparse.ArgumentParser:
     common = Parser(add_help=False)
     add_connection_options(common)
     common.add_argument("--json", type=Path, help="write the result here")
-    common.add_argument(
-        "--rerun",
-        metavar="TARGET",
-        help="save:PATH.rrd | serve[:PORT] (held until Ctrl-C) | connect[:URL]",
-    )
+    rerun_args.add_args(common)
     common.add_argument(
         "--no-progress", action="store_true", help="no progress bar, even on a terminal"
     )
@@ -267,14 +264,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    if args.experiment == "arm":  # the coupled arm keeps its own sink (the 3D arm)
-        asyncio.run(arm_experiments.run(args))
-        return 0
     try:
-        sink = TraceSink(args.rerun, args.experiment)
+        target = rerun_args.target(args)
     except ValueError as exc:
         print(f"{p.prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    if args.experiment == "arm":  # the coupled arm keeps its own sink (the 3D arm)
+        asyncio.run(arm_experiments.run(args))
+        return 0
+    sink = TraceSink(target, args.experiment)
     if sink.serving:
         print(f"rerun: serving at {sink.url} (view: rerun {sink.url})", file=sys.stderr, flush=True)
     try:

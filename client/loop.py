@@ -67,6 +67,10 @@ class Trace:
     stopped: str | None = None
     """Why the safety envelope stopped the run (None: it ran its course)."""
 
+    def __post_init__(self) -> None:
+        for watch in list(_trace_watchers):
+            watch(self)
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {
             "t": np.array(self.t),
@@ -88,6 +92,16 @@ class Trace:
             getattr(self, key).extend(getattr(trace, key))
         self.deadline_misses += trace.deadline_misses
         self.stale_ticks += trace.stale_ticks
+
+
+_trace_watchers: list[Callable[[Trace], None]] = []
+
+
+def watch_traces(watch: Callable[[Trace], None]) -> Callable[[], None]:
+    """Call `watch(trace)` as each new Trace is made (in the maker's thread, so it must be
+    cheap); returns the function that stops it. A trace sink streams runs while they fill."""
+    _trace_watchers.append(watch)
+    return lambda: _trace_watchers.remove(watch)
 
 
 def _observation(t_s: float, output: RobotOutput) -> Observation:

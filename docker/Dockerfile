@@ -99,7 +99,7 @@ CMD []
 
 FROM wheels AS client-deps
 # The `client` extra: scipy for the control design, MuJoCo for the arm model (client/arm/),
-# rerun-sdk for --rerun and for the viewer service.
+# rerun-sdk for the traces (rerun's own flags) and for the viewer service.
 RUN python3 -m venv /opt/venv \
     && /opt/venv/bin/pip install --no-index --find-links /wheels -r /requirements/client.txt
 

@@ -103,7 +103,7 @@ services:
       <<: *build
       target: client
     profiles: [rerun]
-    # gRPC proxy on 9876 (clients: --rerun connect:rerun+http://rerun:9876/proxy) and the web
+    # gRPC proxy on 9876 (clients: --connect --url rerun+http://rerun:9876/proxy) and the web
     # viewer on 9090; on a Linux host, open http://<this container's address>:9090.
     command: rerun --serve-web --bind 0.0.0.0 --port 9876 --web-viewer-port 9090
 
@@ -138,7 +138,7 @@ services:
       target: client
     profiles: [published]
     networks: [default, published]
-    # Clients: --rerun connect:rerun+http://viewer:9876/proxy in the network,
+    # Clients: --connect --url rerun+http://viewer:9876/proxy in the network,
     # rerun+http://127.0.0.1:9876/proxy on the host; browser:
     # http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy
     command: rerun --serve-web --bind 0.0.0.0 --port 9876 --web-viewer-port 9090

@@ -128,6 +128,8 @@ class Session:
     """Every reason the envelope gave, in order (the JSON reports them)."""
     effort_max: float | None = None
     """Joint 0's effort limit, set after every reset (None: the controller's own)."""
+    on_run_start: Callable[[], None] | None = None
+    """Called as a measured run starts (not an approach): a live trace sink opens its recording."""
     _host_delay_ticks: int = field(default=0, init=False, repr=False)
     _fifo: CommandFifo | None = field(default=None, init=False, repr=False)
 
@@ -467,6 +469,8 @@ class Session:
                 self.driver.send(first)
         self._fifo_for(first if first is not None else zero_effort())
         joined = Trace(self.rate_hz)
+        if self.on_run_start is not None:  # after `joined`: the segments' traces are the run
+            self.on_run_start()
         elapsed = 0.0
         for duration, hook in segments:
             if hook is not None:

@@ -78,7 +78,7 @@ def test_each_row_of_the_issue_gives_one_line_and_exit_2(argv: list[str]) -> Non
         ["latency", "--resolution-ms", "nan"],
         ["sweep", "--lab-port", "0"],
         ["arm", "hover", "--rate-hz", "1e9"],
-        ["sweep", "--rerun", "nowhere:x"],
+        ["sweep", "--stdout"],  # rerun: refused (many recordings, one stdout)
         ["sweep", "--R"],
     ],
     ids=" ".join,

@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from test_rerun_stream import rerun_cli  # tests/client is on the path (rootdir import mode)
 
-from client.rrd_append import rerun_cli
-from client.traces import GROUPS
+from client.trace_views import GROUPS
 from protocol.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
@@ -99,7 +99,7 @@ async def test_served_history_reaches_a_viewer_started_after_the_run(
     pulled = tmp_path / "pulled.rrd"
     async with emulator(*VIRTUAL) as daemon:
         cli = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "client", "bryson", *target(daemon), "--rerun", f"serve:{port}",
+            sys.executable, "-m", "client", "bryson", *target(daemon), "--serve", "--url", url,
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
         )  # fmt: skip
         assert cli.stdout is not None
@@ -136,8 +136,9 @@ async def test_connect_delivers_to_a_listening_viewer(emulator: Emulator, tmp_pa
                 [
                     "bryson",
                     *target(daemon),
-                    "--rerun",
-                    f"connect:rerun+http://127.0.0.1:{port}/proxy",
+                    "--connect",
+                    "--url",
+                    f"rerun+http://127.0.0.1:{port}/proxy",
                 ],
             )
         await until(lambda: complete(live), 30, "the run in the viewer")

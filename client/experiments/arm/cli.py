@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from ... import rerun_args
 from ...arm.design import Tolerances
 from ...arm.viz import ArmTraceSink
 from ..session import RefusedOnHardware
@@ -85,7 +86,7 @@ def common_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     add_connection_options(common)
     common.add_argument("--json", type=Path, help="write the result here")
-    common.add_argument("--rerun", help="save:PATH.rrd | serve | connect[:URL]")
+    rerun_args.add_args(common)
     return common
 
 
@@ -133,7 +134,7 @@ def add_parser(
     subparsers: Any, parents: Sequence[argparse.ArgumentParser] = ()
 ) -> argparse.ArgumentParser:
     """`arm <hover|track|payload|delay>` under `python -m client`'s sub-parsers; `parents` are
-    its common options (--host, --lab-host, --lab-port, --clock, --rate-hz, --json, --rerun).
+    its common options (--host, --lab-host, --lab-port, --clock, --rate-hz, --json, rerun's flags).
     The chosen sub-command lands in `args.arm_experiment`; `run(args)` does the rest."""
     arm = subparsers.add_parser("arm", help=DESCRIPTION, description=DESCRIPTION)
     sub = arm.add_subparsers(dest="arm_experiment", required=True)
@@ -183,7 +184,8 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         raise RefusedOnHardware(f"arm {experiment} {NEEDS_LAB[experiment]}; a real arm has none")
     session = await open_session(args)
     assert session.description is not None
-    sink = ArmTraceSink(args.rerun, f"arm-{experiment}", session.description)
+    sink = ArmTraceSink(rerun_args.target(args), f"arm-{experiment}", session.description)
+    session.on_run_start = sink.begin_run
     progress = _progress(sys.stderr.isatty() and args.json is None)
     try:
         if session.hardware and args.plant_payload_kg is not None:
