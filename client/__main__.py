@@ -23,10 +23,13 @@ from .experiments import augmented, bryson, latency, mpc, plans, sweep
 from .experiments.joint_model import ARM_JOINT_STEP, DEFAULT_START_POSE
 from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
-from .experiments.session import Session, SessionError
+from .experiments.session import Session, SessionError, Unreachable
 from .experiments.target import add_connection_options, format_plan, open_session, plan_header
 from .settings import EXIT_USAGE, ConfigError, Parser, declare
 from .traces import TraceSink
+
+EXIT_UNREACHABLE = 3
+"""The controller (or the emulator's lab) did not answer."""
 
 Runner = Callable[[Session, Callable[..., None], Progress], Awaitable[dict[str, Any]]]
 
@@ -258,8 +261,11 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return _main(p, args)
+    except Unreachable as exc:  # nothing answered: one line, a status CI can gate on
+        print(f"{p.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_UNREACHABLE
     except SessionError as exc:  # a target that cannot do what was asked: one line
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"{p.prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 
 

@@ -72,6 +72,10 @@ class SessionError(RuntimeError):
     """The session cannot be opened as asked (target, clock, delay placement)."""
 
 
+class Unreachable(SessionError):
+    """No controller (or, for the emulator, no lab) answered where the session was pointed."""
+
+
 class RefusedOnHardware(SessionError):
     """The experiment needs an emulator-only op (reset, payload, disturbance, link delay)."""
 
@@ -156,7 +160,7 @@ class Session:
         if target != "hardware":
             lab = await probe_lab(lab_host, lab_port, lab_token)
             if lab is None and target == "emulator":
-                raise SessionError(
+                raise Unreachable(
                     f"no emulator lab at {lab_host}:{lab_port}; "
                     "pass --target hardware to drive a real arm"
                 )

@@ -7,14 +7,16 @@
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import os
 from typing import Any
 
 from protocol.lab import LAB_PORT
 
+from ..driver import ConnectionLost
 from ..safety import DEFAULT_BAND_RAD, DEFAULT_VELOCITY_FRACTION
-from .session import DELAY_AT, SAFE_SPEED_RAD_S, TARGETS, Session, SessionError
+from .session import DELAY_AT, SAFE_SPEED_RAD_S, TARGETS, Session, SessionError, Unreachable
 
 
 def add_connection_options(p: argparse.ArgumentParser) -> None:
@@ -78,7 +80,19 @@ def add_target_options(p: argparse.ArgumentParser) -> None:
 async def open_session(args: argparse.Namespace) -> Session:
     if args.no_envelope and args.target == "hardware":
         raise SessionError("--no-envelope is refused on hardware")
-    session = await Session.open(
+    try:
+        session = await _open(args)
+    except (OSError, asyncio.TimeoutError, ConnectionLost) as exc:
+        where = args.host if args.target == "hardware" else f"{args.host} or its lab"
+        raise Unreachable(f"no controller answered at {where}: {exc}") from None
+    if session.hardware and args.no_envelope:
+        await session.close()
+        raise SessionError("--no-envelope is refused on hardware")
+    return session
+
+
+async def _open(args: argparse.Namespace) -> Session:
+    return await Session.open(
         args.host,
         args.lab_host,
         args.lab_port,
@@ -91,10 +105,6 @@ async def open_session(args: argparse.Namespace) -> Session:
         velocity_fraction=args.velocity_fraction,
         envelope=not args.no_envelope,
     )
-    if session.hardware and args.no_envelope:
-        await session.close()
-        raise SessionError("--no-envelope is refused on hardware")
-    return session
 
 
 def plan_header(args: argparse.Namespace) -> dict[str, Any]:
