@@ -67,8 +67,10 @@ async def until(condition: Callable[[], bool], timeout_s: float, what: str) -> N
 
 
 def complete(path: Path) -> bool:
+    """The step response's every tick arrived. (The session's closing hold, a run of its own,
+    streams too, so a recording of it may add rows: at least, not exactly, the step's ticks.)"""
     counts = rows_per_signal(path)
-    return all(counts.get(f"/signals/{group}", 0) == TICKS for group in GROUPS)
+    return all(counts.get(f"/signals/{group}", 0) >= TICKS for group in GROUPS)
 
 
 @contextlib.asynccontextmanager
@@ -117,7 +119,8 @@ async def test_served_history_reaches_a_viewer_started_after_the_run(
                 cli.send_signal(signal.SIGINT)
             rc = await asyncio.wait_for(cli.wait(), 10)
     assert rc == 0
-    assert rows_per_signal(pulled)["/signals/position"] == TICKS
+    # The step's 300 ticks, and the 50 of the session's closing hold (its own recording).
+    assert rows_per_signal(pulled)["/signals/position"] in (TICKS, TICKS + 50)
 
 
 async def test_connect_delivers_to_a_listening_viewer(emulator: Emulator, tmp_path: Path) -> None:
