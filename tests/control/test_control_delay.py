@@ -170,9 +170,11 @@ def test_certified_loop_returns_none_without_scanning() -> None:
 def stable_loops(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n = draw(st.integers(min_value=1, max_value=3))
     m = draw(st.integers(min_value=1, max_value=2))
-    A = draw(arrays(np.float64, (n, n), elements=st.floats(-1, 1)))
+    # Entries of a physical loop, not the floats' edge: subnormal entries make rho tiny and
+    # the rescaling below overflow to inf (found by hypothesis: a generator bug, not the code's).
+    A = draw(arrays(np.float64, (n, n), elements=st.floats(-1, 1, allow_subnormal=False)))
     rho = spectral_radius(A)
-    if rho > 0:
+    if rho > 1e-6:
         A = A * draw(st.floats(min_value=0.05, max_value=0.98)) / rho
     B = draw(arrays(np.float64, (n, m), elements=st.floats(-1, 1)))
     K = draw(arrays(np.float64, (m, n), elements=st.floats(-1.5, 1.5)))
