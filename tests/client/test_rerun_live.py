@@ -13,13 +13,12 @@ import signal
 import socket
 import subprocess
 import sys
-import warnings
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
-from test_rerun_stream import rerun_cli  # tests/client is on the path (rootdir import mode)
+from test_rerun_stream import rerun_cli, rows_per_signal  # tests/client is on the path
 
 from client.trace_views import GROUPS
 from protocol.ports import free_port
@@ -36,24 +35,6 @@ TICKS = 300
 def target(daemon: Any) -> list[str]:
     host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
     return ["--host", host, "--lab-host", lab_host, "--lab-port", str(lab_port)]
-
-
-def rows_per_signal(path: Path) -> dict[str, int]:
-    """Rows of every /signals entity over the recordings of runs (not the server's own)."""
-    if not path.exists():
-        return {}
-    counts: dict[str, int] = {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # "no footer": the stand-in is still writing
-        try:
-            reader = rerun_chunk.RrdReader(str(path))
-            for store in reader.recordings():
-                chunks = reader.stream(store=store).filter(content="/signals/**", is_static=False)
-                for chunk in chunks.to_chunks():
-                    counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
-        except Exception:  # a half-written chunk at the end of the file: read again later
-            return {}
-    return counts
 
 
 async def until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
