@@ -54,13 +54,12 @@ from .configuration import (
     invalid_value,
 )
 from .drives import Drives, JointTables, ModeMasks, plan
-from .faults import AMBIENT_C, Faults
+from .faults import Faults
 from .plants import NUM_JOINTS, Plant
+from .protection import Thermal, limit_exceeded
 
 A = ConfigurationAddress
-OVERHEAT_C = 95.0
 LOG_LINES = 64
-HEAT_TICKS = 10
 _HEADER = struct.Struct("<BI4xQ")  # error state, output id, padding, timestamp µs
 _INPUT = struct.Struct("<x" + "4x3f" * NUM_JOINTS)
 """A robot input's 21 floats (the mode bytes and padding are read apart)."""
@@ -149,10 +148,7 @@ class Firmware:
         self.output_id = 0
         self.clock_origin_s = now
         self.last_input_s = now
-        self.temperature = np.full((2, NUM_JOINTS), AMBIENT_C)
-        self._effort_sq: Any = 0.0
-        self._heat_ticks = 0
-        self._hot = False
+        self.thermal = Thermal()
         self.drives.reset()
         self.applied_effort = np.zeros(NUM_JOINTS)
         self.compensation = np.zeros(NUM_JOINTS)
@@ -457,7 +453,7 @@ class Firmware:
                 plant.pin(stuck, held)
         assert effort_sum is not None
         self.applied_effort = effort_sum / substeps if substeps > 1 else effort_sum
-        self._heat(s.period_s, t)
+        self.thermal.tick(self.applied_effort, self.faults.heat_w, s.period_s, t)
         self._sample(now + s.period_s)
 
     def publish(self, now: float) -> None:
@@ -480,39 +476,13 @@ class Firmware:
             )
 
     def _check_limits(self, q: np.ndarray, qd: np.ndarray, t: JointTables) -> None:
-        lo, hi = t.p_lo, t.p_hi
-        position = (q <= lo) | (q >= hi)
-        velocity = np.abs(qd) > t.v_limit
-        outside = (position | velocity | (np.abs(self.applied_effort) > t.e_limit)) & (
-            self._mode_array != int(Mode.IDLE)  # fw 1.8.1: limit checks are skipped in idle
-        )
-        if np.count_nonzero(outside):
-            j = int(np.flatnonzero(outside)[0])
-            if position[j]:
-                message = (
-                    f"Joint {j} position limit exceeded: expected in range "
-                    f"[{lo[j]:f}, {hi[j]:f}], motor reported {q[j]:f}"
-                )
-            elif velocity[j]:
-                bound = t.vmax[j] + t.vtol[j]
-                message = (
-                    f"Joint {j} velocity limit exceeded: expected in range "
-                    f"[{-bound:f}, {bound:f}], motor reported {qd[j]:f}"
-                )
-            else:
-                message = (
-                    f"Joint {j} effort limit exceeded: motor reported {self.applied_effort[j]:f}"
-                )
+        message = limit_exceeded(q, qd, self.applied_effort, self._mode_array, t)
+        if message:
             self.raise_error(ErrorState.JOINT_LIMIT_EXCEEDED, message)
             return
-        temperature = self.temperature
-        if self._hot:
-            j = int(np.flatnonzero(temperature.max(axis=0) > OVERHEAT_C)[0])
-            self.raise_error(
-                ErrorState.JOINT_OVERHEATED,
-                f"Joint {j} overheated: rotor {temperature[0, j]:.1f} C, "
-                f"driver {temperature[1, j]:.1f} C (limit {OVERHEAT_C:.0f} C)",
-            )
+        message = self.thermal.overheated()
+        if message:
+            self.raise_error(ErrorState.JOINT_OVERHEATED, message)
         if self.faults.free_spin:
             j = min(self.faults.free_spin)
             self.raise_error(
@@ -530,27 +500,14 @@ class Firmware:
             self._mask_cache[key] = masks
         return masks
 
-    def _heat(self, dt: float, t: JointTables) -> None:
-        """First-order rotor and driver temperatures, rising with the square of effort.
-
-        The time constants are minutes, so the filter steps once every HEAT_TICKS ticks on
-        the mean square effort of those ticks (an overheat is noticed within 20 ms)."""
-        self._effort_sq = self._effort_sq + self.applied_effort**2
-        self._heat_ticks += 1
-        if self._heat_ticks < HEAT_TICKS:
-            return
-        dt *= self._heat_ticks
-        mean_sq = self._effort_sq / self._heat_ticks
-        self._effort_sq, self._heat_ticks = 0.0, 0
-        rise = 60.0 * mean_sq * t.inv_emax_sq + 120.0 * self.faults.heat_w
-        temperature = self.temperature  # rotor row 0 (2 min time constant), driver row 1 (5 min)
-        temperature[0] += (AMBIENT_C + rise - temperature[0]) * min(1.0, dt / 120.0)
-        temperature[1] += (AMBIENT_C + 0.5 * rise - temperature[1]) * min(1.0, dt / 300.0)
-        self._hot = bool(np.count_nonzero(temperature > OVERHEAT_C))
+    @property
+    def temperature(self) -> np.ndarray:
+        """Rotor (row 0) and driver (row 1) temperatures per joint, °C."""
+        return self.thermal.temperature
 
     def temperatures_changed(self) -> None:
         """The lab cooled a joint: the overheat check reads the new temperatures."""
-        self._hot = bool(np.count_nonzero(self.temperature > OVERHEAT_C))
+        self.thermal.changed()
 
     def _sample(self, at_s: float) -> None:
         q, qd = self.measured()

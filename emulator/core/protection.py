@@ -1,0 +1,88 @@
+"""What trips a joint's protection: its limits (with their tolerance) and its temperature.
+
+Pure pieces the firmware's tick calls: `limit_exceeded` says which limit a measured state
+breaks, in the vendor firmware's words, and `Thermal` is the first-order rotor and driver
+temperature model that overheating is judged on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from protocol.wire import Mode
+
+from .drives import JointTables
+from .faults import AMBIENT_C, NUM_JOINTS
+
+OVERHEAT_C = 95.0
+HEAT_TICKS = 10
+
+
+def limit_exceeded(
+    q: np.ndarray, qd: np.ndarray, effort: np.ndarray, modes: np.ndarray, t: JointTables
+) -> str:
+    """The message for the first joint outside its limits plus tolerance, or '' if none is.
+
+    Joints in idle are not checked (firmware 1.8.1)."""
+    lo, hi = t.p_lo, t.p_hi
+    position = (q <= lo) | (q >= hi)
+    velocity = np.abs(qd) > t.v_limit
+    outside = (position | velocity | (np.abs(effort) > t.e_limit)) & (modes != int(Mode.IDLE))
+    if not np.count_nonzero(outside):
+        return ""
+    j = int(np.flatnonzero(outside)[0])
+    if position[j]:
+        return (
+            f"Joint {j} position limit exceeded: expected in range "
+            f"[{lo[j]:f}, {hi[j]:f}], motor reported {q[j]:f}"
+        )
+    if velocity[j]:
+        bound = t.vmax[j] + t.vtol[j]
+        return (
+            f"Joint {j} velocity limit exceeded: expected in range "
+            f"[{-bound:f}, {bound:f}], motor reported {qd[j]:f}"
+        )
+    return f"Joint {j} effort limit exceeded: motor reported {effort[j]:f}"
+
+
+class Thermal:
+    """First-order rotor (row 0, 2 min time constant) and driver (row 1, 5 min) temperatures,
+    rising with the square of effort.
+
+    The time constants are minutes, so the filter steps once every HEAT_TICKS ticks on the
+    mean square effort of those ticks (an overheat is noticed within 20 ms)."""
+
+    def __init__(self) -> None:
+        self.temperature = np.full((2, NUM_JOINTS), AMBIENT_C)
+        self.hot = False
+        self._effort_sq: np.ndarray | float = 0.0
+        self._ticks = 0
+
+    def tick(self, effort: np.ndarray, heat_w: np.ndarray, dt: float, t: JointTables) -> None:
+        self._effort_sq = self._effort_sq + effort**2
+        self._ticks += 1
+        if self._ticks < HEAT_TICKS:
+            return
+        dt *= self._ticks
+        mean_sq = self._effort_sq / self._ticks
+        self._effort_sq, self._ticks = 0.0, 0
+        rise = 60.0 * mean_sq * t.inv_emax_sq + 120.0 * heat_w
+        temperature = self.temperature
+        temperature[0] += (AMBIENT_C + rise - temperature[0]) * min(1.0, dt / 120.0)
+        temperature[1] += (AMBIENT_C + 0.5 * rise - temperature[1]) * min(1.0, dt / 300.0)
+        self.changed()
+
+    def changed(self) -> None:
+        """The temperatures were set from outside (a joint cooled): judge them anew."""
+        self.hot = bool(np.count_nonzero(self.temperature > OVERHEAT_C))
+
+    def overheated(self) -> str:
+        """The message for the first overheated joint, or '' if none is."""
+        if not self.hot:
+            return ""
+        temperature = self.temperature
+        j = int(np.flatnonzero(temperature.max(axis=0) > OVERHEAT_C)[0])
+        return (
+            f"Joint {j} overheated: rotor {temperature[0, j]:.1f} C, "
+            f"driver {temperature[1, j]:.1f} C (limit {OVERHEAT_C:.0f} C)"
+        )
