@@ -156,7 +156,7 @@ async def test_lab_experiments_refuse_on_hardware_with_one_line(
         capsys.readouterr()
         assert await cli(*argv) == 2
         err = capsys.readouterr().err.strip()
-        assert err.startswith("error:") and "\n" not in err, err
+        assert err.startswith("python -m client: error:") and "\n" not in err, err
 
 
 def test_dry_run_prints_the_plan_without_connecting(
