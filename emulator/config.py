@@ -38,6 +38,7 @@ from .settings import (
     RATE_HZ,
     SEED,
     TOP_KEYS,
+    UDP_ENDPOINT,
     WATCHDOG,
     TomlFile,
     dotted,
@@ -76,6 +77,8 @@ class DaemonConfig:
     watchdog_ms: float = WATCHDOG_MS.default
     log_level: str = LOG_LEVEL.default
     log_format: str | None = None
+    udp_endpoint: str = UDP_ENDPOINT.default
+    """"source": adopt the first datagram from the TCP peer's host, whatever its port says."""
     tcp_port: int = 50001
     udp_port: int = 50000
 
@@ -252,6 +255,13 @@ def parser() -> argparse.ArgumentParser:
         "every joint idles; error: latch an error state (the joints idle until cleared)",
     )
     WATCHDOG_MS.add_to(p)
+    UDP_ENDPOINT.add_to(
+        p,
+        help="where the real-time replies go. handshake (default, as the controller does): "
+        "the address and port the driver's handshake names. source: the first datagram that "
+        "comes from the TCP peer's host after a handshake names the endpoint, for a driver "
+        "behind NAT (Docker's published ports rewrite the datagrams' source)",
+    )
     LOG_LEVEL.add_to(p)
     p.add_argument(
         "--log-format",

@@ -81,6 +81,14 @@ END_EFFECTOR = Setting(
     "end_effector", str, "wxai_v0_follower", "boot end effector", choices=end_effector_names()
 )
 ARM_IP = Setting("arm_ip", str, "127.0.0.1", "an emulated arm's IPv4 address")
+UDP_ENDPOINT = Setting(
+    "udp_endpoint",
+    str,
+    "handshake",
+    "where the real-time replies go: the endpoint the driver's handshake names, or the source "
+    "of its first datagram from the TCP peer's host (for a driver behind NAT)",
+    choices=("handshake", "source"),
+)
 
 DAEMON: dict[str, Setting] = {
     s.name: s
@@ -95,6 +103,7 @@ DAEMON: dict[str, Setting] = {
         WATCHDOG,
         WATCHDOG_MS,
         LOG_LEVEL,
+        UDP_ENDPOINT,
     )
 }
 """Top-level TOML keys that are `DaemonConfig` fields of the same name."""

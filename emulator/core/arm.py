@@ -77,6 +77,11 @@ class ArmCore:
     """The address the arm was started on: what a factory reset returns it to."""
     taken: set[str] = field(default_factory=set)
     """Every address the daemon's arms hold (shared): two arms may never share one."""
+    adopt_source: bool = False
+    """Behind NAT (`--udp-endpoint source`): the datagrams' source is not the handshake's, so
+    the first datagram from the TCP peer's host after a handshake becomes the endpoint."""
+    _adopt_host: str | None = field(default=None, init=False)
+    """The host whose next datagram is adopted (set by a handshake when `adopt_source`)."""
     uplink_records: list[tuple[int, Scheduled[Datagram]]] | None = None
     """Set while someone subscribed to `datagrams`: (seq, passage) of each uplink datagram."""
 
@@ -98,10 +103,15 @@ class ArmCore:
         counters = self.counters
         counters.udp_received += 1
         if source != self.endpoint:
-            # Dropped before the link: a stranger is not on the driver's path, so he neither
-            # queues behind its delay nor draws from its loss and jitter streams.
-            self._foreign(source)
-            return
+            if source[0] == self._adopt_host:
+                self._adopt_host = None
+                self._set_endpoint(source)
+                self.log(logging.INFO, "udp_adopted", f"real-time endpoint {source} (NAT)")
+            else:
+                # Dropped before the link: a stranger is not on the driver's path, so he
+                # neither queues behind its delay nor draws from its loss and jitter streams.
+                self._foreign(source)
+                return
         counters.udp_from_endpoint += 1
         if self.links_idle and self.uplink_records is None:
             # Clean both ways with nothing in flight: the links would hand it straight on.
@@ -187,6 +197,7 @@ class ArmCore:
         if self.tcp_peer != peer:
             return
         self.tcp_peer = None
+        self._adopt_host = None
         self._set_endpoint(None)
         self.firmware.connection_lost(now)
 
@@ -212,6 +223,8 @@ class ArmCore:
         if isinstance(request, HandshakeRequest):
             self.counters.handshakes += 1
             self._set_endpoint((str(request.client_ip), request.udp_port))
+            if self.adopt_source and self.tcp_peer is not None:
+                self._adopt_host = self.tcp_peer[0]
             fw.handshake(now)
             self.log(logging.INFO, "handshake", f"driver real-time endpoint {self.endpoint}")
             hello = HandshakeReply(fw.error_state, fw.settings.model, fw.settings.firmware)

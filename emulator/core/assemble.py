@@ -84,7 +84,9 @@ def build_arm(
         factory = ArmDynamics
     firmware = Firmware(boot, plant, factory, settings, rng, now=now, factory_ip=cfg.ip)
     uplink, downlink = make_links(daemon.seed, index, cfg.uplink, cfg.downlink)
-    return ArmCore(index, cfg.ip, firmware, uplink, downlink, deque() if events is None else events)
+    queue = deque() if events is None else events
+    adopt = daemon.udp_endpoint == "source"
+    return ArmCore(index, cfg.ip, firmware, uplink, downlink, queue, adopt_source=adopt)
 
 
 def make_links(

@@ -77,6 +77,32 @@ def positions(q: float, gripper: float = 0.0) -> tuple[JointInput, ...]:
     )
 
 
+@pytest.mark.parametrize("mode", ["handshake", "source"])
+def test_behind_nat_the_first_datagram_from_the_peers_host_is_adopted(mode: str) -> None:
+    """Docker's published ports: TCP and UDP both arrive from the gateway, the handshake names
+    the driver's own address. By default such datagrams are foreign, as on the controller;
+    with `--udp-endpoint source` the first one from the TCP peer's host becomes the endpoint
+    (replies go back through the NAT), and another host stays a stranger."""
+    gateway, nat_udp = ("172.18.0.1", 33000), ("172.18.0.1", 51234)
+    station = Station(load(["--arm-ip", "127.0.0.1", "--clock", "virtual", "--udp-endpoint", mode]))
+    conn = station.tcp_connected(0, gateway)
+    assert conn is not None
+    station.receive_tcp(
+        conn, frame(encode_tcp_request(HandshakeRequest(IPv4Address(DRIVER[0]), DRIVER[1]))), 0.0
+    )
+    station.receive_datagram(b"\x01", ("10.0.0.9", 4000), 0.0)  # another host: never adopted
+    station.receive_datagram(b"\x01", nat_udp, 0.0)
+    station.receive_datagram(b"\x01", ("172.18.0.1", 51235), 0.0)  # adopted once per handshake
+    sent = station.datagrams_to_send()
+    arm = station.arms[0]
+    if mode == "handshake":
+        assert sent == [] and arm.counters.udp_foreign == 3
+        return
+    assert [dest for _, _, dest in sent] == [nat_udp] and arm.endpoint == nat_udp
+    assert arm.counters.udp_foreign == 2
+    assert arm.counters.udp_from_endpoint == 1
+
+
 def test_a_handshake_names_the_endpoint_and_every_datagram_is_answered() -> None:
     w = Wire("--plant", "double-integrator", "--clock", "virtual")
     assert EndpointChanged(0, DRIVER) in w.events()
