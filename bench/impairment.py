@@ -41,8 +41,10 @@ from typing import Any
 
 import numpy as np
 
+from hostio.ports import free_loopbacks
+
 from . import HostLoad, Options, Row, register
-from .procs import connect_holding, daemon, dist, fmt, free_ips
+from .procs import connect_holding, daemon, dist, fmt
 
 DELAYS_MS = (0.0, 10.0, 40.0, 100.0)
 JITTERS_MS = (0.0, 5.0)
@@ -55,7 +57,6 @@ TAIL_S = 0.3
 TARGET_MEAN_MS = 0.1
 TARGET_P99_MS = 0.5
 TARGET_LOSS_PCT = 0.5
-FIRST_IP = 70
 LOSS_BATCH = 32
 QUIET_S = 0.003
 BATCH_TIMEOUT_S = 0.5
@@ -245,7 +246,7 @@ async def _measure(opts: Options) -> list[Row]:
     rounds = 3 if opts.quick else 5
     block_s = max(1.5, opts.seconds / 5.0) / rounds
     loss_count = 3000 if opts.quick else 8000
-    (ip,) = free_ips(1, FIRST_IP)
+    (ip,) = free_loopbacks(1)
     phases = [Phase(d, j, "uplink") for j in JITTERS_MS for d in DELAYS_MS]
     phases.append(Phase(*BOTH, "both"))
     rows: list[Row] = []

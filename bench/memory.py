@@ -14,14 +14,15 @@ import contextlib
 import sys
 from typing import Any
 
+from hostio.ports import free_loopbacks
+
 from . import Options, Row, register
-from .procs import child, daemon, free_ips, memory_kb
+from .procs import child, daemon, memory_kb
 from .rtt import SIM_VERSION, _sim_argv
 from .scale import drive_for
 
 ARMS = (1, 8)
 TARGET_MB = 150.0
-FIRST_IP = 120
 IMPORTS = "import emulator.io.daemon, sys; print('ready', flush=True); sys.stdin.read()"
 
 
@@ -39,7 +40,7 @@ def _row(name: str, kind: str, kb: dict[str, int], **extra: Any) -> Row:
 
 async def _measure(opts: Options) -> list[Row]:
     warm_s = 2.0 if opts.quick else 5.0
-    ips = free_ips(max(ARMS) + 1, FIRST_IP)
+    ips = free_loopbacks(max(ARMS) + 1)
     rows: list[Row] = []
     for n in ARMS:
         async with daemon(ips[:n], "wxai", stop_timeout_s=3.0) as d:

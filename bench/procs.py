@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.ports import controller_ports_free, free_port
+from hostio.ports import free_port
 
 START_TIMEOUT_S = 60.0
 CONNECT_TIMEOUT_S = 10.0
@@ -32,19 +32,6 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 # --- addresses ------------------------------------------------------------------------------
-
-
-def free_ips(count: int, first: int, last: int = 254, prefix: str = "127.0.0.") -> list[str]:
-    """`count` loopback addresses from `prefix + first` on whose controller ports are free."""
-    out: list[str] = []
-    for host in range(first, last + 1):
-        if len(out) == count:
-            break
-        if controller_ports_free(ip := f"{prefix}{host}"):
-            out.append(ip)
-    if len(out) < count:
-        raise RuntimeError(f"only {len(out)} of {count} loopback addresses are free")
-    return out
 
 
 # --- a process's resources ------------------------------------------------------------------

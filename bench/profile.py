@@ -29,7 +29,9 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from .procs import connect_holding, daemon, free_ips
+from hostio.ports import free_loopbacks
+
+from .procs import connect_holding, daemon
 from .scale import CLIENT_HZ, drive_for
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -114,7 +116,7 @@ async def _load(kind: str, ips: list[str], seconds: float) -> None:
 
 
 async def profile(kind: str, arms: int, seconds: float, rate: int, top: int) -> str:
-    ips = free_ips(arms if kind == "tick" else 1, 150)
+    ips = free_loopbacks(arms if kind == "tick" else 1)
     out = Path(tempfile.mkdtemp(prefix="pyspy-")) / "raw.txt"
     async with daemon(ips, "wxai") as d:
         await asyncio.sleep(0.5)

@@ -32,8 +32,10 @@ from typing import Any, cast
 
 import numpy as np
 
+from hostio.ports import free_loopbacks
+
 from . import HostLoad, Options, Row, register
-from .procs import Child, child, connect_holding, cpu_seconds, daemon, dist, fmt, free_ips, ratio
+from .procs import Child, child, connect_holding, cpu_seconds, daemon, dist, fmt, ratio
 
 SIM_VENV = Path(__file__).resolve().parent / ".venv-sim"
 SIM_VERSION = "0.2.3"
@@ -42,7 +44,6 @@ BLOCK_CAP = 200_000
 TIMEOUT_S = 1.0
 TARGET_P50 = 1.5
 TARGET_P99 = 2.0
-FIRST_IP = 63
 """Addresses are searched from 127.0.0.63 on (tick_timing uses .61 and .62)."""
 
 NAMES = {
@@ -159,7 +160,7 @@ async def _measure(opts: Options) -> tuple[list[Row], dict[str, Any]]:
     per_target_s = max(1.0, opts.seconds / 3.0)
     rounds = 3 if opts.quick else 5
     block_s = per_target_s / rounds
-    echo_ip, emu_ip, sim_ip = free_ips(3, FIRST_IP)
+    echo_ip, emu_ip, sim_ip = free_loopbacks(3)
     info: dict[str, Any] = {"rounds": rounds, "seconds_per_target": per_target_s}
     servers: dict[str, tuple[Child, Any, Any]] = {}
     skipped: dict[str, str] = {}

@@ -32,8 +32,10 @@ from typing import Any
 
 import numpy as np
 
+from hostio.ports import free_loopbacks
+
 from . import HostLoad, Options, Row, register
-from .procs import connect_holding, cpu_seconds, daemon, fmt, free_ips, host_cpus
+from .procs import connect_holding, cpu_seconds, daemon, fmt, host_cpus
 
 STEPS = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64)
 PLANTS = ("wxai", "double-integrator")
@@ -45,7 +47,6 @@ TARGET_ARMS = 8
 TARGET_CPU_US = 100.0
 SATURATED = 0.9
 """Daemon CPU use (cores) at which stepping further only measures an overloaded core."""
-FIRST_IP = 100
 MAX_FAILS = 3
 MAX_TICKS_PER_WAKE = 3.0
 """Ticks per wake-up beyond which the loop is catching up rather than keeping time."""
@@ -204,7 +205,7 @@ async def _measure(opts: Options) -> list[Row]:
     budget_s = 40.0 if opts.quick else 70.0
     cpus = host_cpus()
     pin = len(cpus) >= 2 and 0 in cpus and 1 in cpus
-    ips = free_ips(max(STEPS), FIRST_IP)
+    ips = free_loopbacks(max(STEPS))
     rows: list[Row] = []
     mine = os.sched_getaffinity(0)
     if pin:

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.ports import free_port
+from hostio.ports import free_port
 
 from . import HostLoad, Options, Row, register
 from .procs import die_with_parent
@@ -256,7 +256,7 @@ class _Loop:
     """
 
     def __init__(self, arm: Any | None) -> None:
-        from protocol.timerfd import TickTiming, monotonic
+        from hostio.timerfd import TickTiming, monotonic
 
         self.arm, self.timing, self.clock = arm, TickTiming(), monotonic
         self.t0 = monotonic() + 0.01
@@ -279,7 +279,7 @@ class _Loop:
 async def paced_loop(seconds: float, pace: str, arm: Any | None) -> dict[str, Any]:
     """`pace` "sleep": `asyncio.sleep` to each deadline; "timerfd": a periodic timerfd read
     through `loop.add_reader`, as the daemon does, without the daemon's sockets around it."""
-    from protocol.timerfd import TimerFd
+    from hostio.timerfd import TimerFd
 
     loop = _Loop(arm)
     end = loop.t0 + seconds

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from protocol.timerfd import TimerFd
+from hostio.timerfd import TimerFd
 from protocol.wire import ErrorState, RobotInput, RobotOutput
 
 from .driver import ArmDriver, ConnectionLost, Reception

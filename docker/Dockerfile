@@ -56,6 +56,7 @@ RUN set -eu; \
 FROM wheels AS project
 COPY pyproject.toml README.md /src/
 COPY protocol/ /src/protocol/
+COPY hostio/ /src/hostio/
 COPY emulator/ /src/emulator/
 COPY client/ /src/client/
 RUN /opt/build/bin/pip wheel --no-deps --no-build-isolation --wheel-dir /project /src

@@ -118,6 +118,9 @@ services:
     environment:
       PLANT: ${ARM_PLANT:-wxai}
       CLOCK: realtime
+      # Docker's port publishing rewrites the datagrams' source (the gateway's address and
+      # a port of its own): the arm answers where they come from, not where the handshake says.
+      UDP_ENDPOINT: source
       LATENCY_MS: ${LATENCY_MS:-}
       JITTER_MS: ${JITTER_MS:-}
       LOSS_PCT: ${LOSS_PCT:-}

@@ -14,6 +14,7 @@
 #   PAYLOAD_KG  mass at the tool (kg)             LOG_LEVEL  debug | info | warning | error
 #   LOG_FORMAT  text | json (default json: the container's stderr is not a terminal)
 #   ARM_IP      address to serve (default: this container's)
+#   UDP_ENDPOINT  handshake | source (source: behind NAT, e.g. Docker's published ports)
 #   EMULATOR_ARGS  more flags for the emulator, split at spaces (e.g. "--seed 3 --watchdog idle")
 #   INERVE_LAB_TOKEN  token every lab request must carry
 # Arguments are passed on to `python -m emulator` after these (later flags win).
@@ -36,6 +37,7 @@ fi
 [ -n "${LOSS_PCT:-}" ] && set -- --loss-pct "$LOSS_PCT" "$@"
 [ -n "${JITTER_MS:-}" ] && set -- --jitter-ms "$JITTER_MS" "$@"
 [ -n "${LATENCY_MS:-}" ] && set -- --latency-ms "$LATENCY_MS" "$@"
+[ -n "${UDP_ENDPOINT:-}" ] && set -- --udp-endpoint "$UDP_ENDPOINT" "$@"
 [ -n "${CLOCK:-}" ] && set -- --clock "$CLOCK" "$@"
 [ -n "${PLANT:-}" ] && set -- --plant "$PLANT" "$@"
 

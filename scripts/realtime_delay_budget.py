@@ -45,8 +45,8 @@ from client.experiments.session import Session  # noqa: E402
 from client.joint_control import JointStateFeedback  # noqa: E402
 from client.lab import LabClient  # noqa: E402
 from client.loop import HostLoop, Observation  # noqa: E402
+from hostio.timerfd import TimerFd  # noqa: E402
 from protocol.lab import ImpairmentSpec  # noqa: E402
-from protocol.timerfd import TimerFd  # noqa: E402
 from protocol.wire import Mode, RobotInput  # noqa: E402
 
 

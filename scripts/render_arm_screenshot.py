@@ -30,8 +30,8 @@ from render_sweep_screenshot import rendered, use_lavapipe  # noqa: E402
 
 from client.arm.meshes import ARM_RGBA, REFERENCE_RGBA, MeshArm, mesh_folder  # noqa: E402
 from client.arm.viz import EYE_TARGET  # noqa: E402
+from hostio.ports import free_port  # noqa: E402
 from protocol.description import standard_wxai_v0  # noqa: E402
-from protocol.ports import free_port  # noqa: E402
 
 EYE = (0.55, -0.7, 0.5)
 """Closer than the live view's eye: the picture is of the arm alone (metres, base frame)."""

@@ -47,7 +47,7 @@ sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
 from client.trace_views import blueprint  # noqa: E402
 from client.traces import APP_ID  # noqa: E402
-from protocol.ports import free_port  # noqa: E402
+from hostio.ports import free_port  # noqa: E402
 
 LAVAPIPE_PACKAGES = ("libvulkan1", "mesa-vulkan-drivers")
 ARM_IP = "127.0.0.40"

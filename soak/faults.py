@@ -33,7 +33,7 @@ from client.lab import LabClient
 from client.loop import HostLoop
 from client.rerun_args import Target
 from client.traces import TraceSink
-from protocol.ports import free_port
+from hostio.ports import free_loopback, free_port
 from protocol.wire import Mode
 
 from .daemon import (
@@ -192,10 +192,9 @@ def emulator_restart(
 def lab_rules() -> dict[str, Any]:
     """`--lab-host 0.0.0.0` without a token refuses to start (with its reason); with one, a
     request without it or with a wrong one is refused, the right one is served."""
-    from .daemon import harness
 
     env = {k: v for k, v in os.environ.items() if k != "INERVE_LAB_TOKEN"}
-    ip = harness.next_address()
+    ip = free_loopback()
     refused = subprocess.run(
         [
             sys.executable,

@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from protocol.ports import free_port
+from hostio.ports import free_port
 
 from ..demo import ARM_IP, start_emulator, stop
 from ..experiments.arm import SUBCOMMANDS

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.timerfd import TickTiming
+from hostio.timerfd import TickTiming
 
 
 class LoopTiming(TickTiming):

@@ -14,7 +14,7 @@ import functools
 import logging
 import socket
 
-from protocol.timerfd import TimerFd, monotonic
+from hostio.timerfd import TimerFd, monotonic
 
 from ..config import DaemonConfig
 from ..core import AddressChanged, CloseConnection, EndpointChanged, Log, Station

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 import client.__main__ as client_main
-from protocol.ports import free_port
+from hostio.ports import free_port
 
 
 @pytest.mark.parametrize(

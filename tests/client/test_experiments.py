@@ -18,8 +18,8 @@ from client.__main__ import main as client_main
 from client.experiments.latency import histogram, implications
 from client.experiments.progress import Progress
 from client.lab import LabClient
+from hostio.ports import free_port
 from protocol.lab import ImpairmentSpec
-from protocol.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 

@@ -23,9 +23,8 @@ import pytest
 
 from client.__main__ import main as client_main
 from client.driver import ConnectionLost
-from protocol.ports import free_port
+from hostio.ports import free_loopback, free_port
 from tests.client.test_sweep import LESSON
-from tests.conftest import fresh_loopback
 
 START_TIMEOUT_S = 20.0
 SETTLE_TOL_S = 0.015
@@ -44,7 +43,7 @@ async def lab_less(plant: str) -> AsyncIterator[str]:
 async def emulator_process(*flags: str) -> AsyncIterator[str]:
     """A realtime emulator in its own process (a daemon in the test's process would share the
     client's interpreter lock, and its 500 Hz loop would stall behind the client's work)."""
-    ip = fresh_loopback()
+    ip = free_loopback()
     proc = subprocess.Popen(
         [sys.executable, "-m", "emulator", *flags, "--arm-ip", ip],
         stdout=subprocess.PIPE,

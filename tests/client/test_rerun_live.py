@@ -21,7 +21,7 @@ import pytest
 from test_rerun_stream import rerun_cli, rows_per_signal  # tests/client is on the path
 
 from client.trace_views import GROUPS
-from protocol.ports import free_port
+from hostio.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 

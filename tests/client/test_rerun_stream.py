@@ -25,7 +25,7 @@ from client.loop import Trace
 from client.rerun_args import Target
 from client.trace_views import GROUPS
 from client.traces import TraceSink
-from protocol.ports import free_port
+from hostio.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 

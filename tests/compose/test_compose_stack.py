@@ -173,11 +173,6 @@ def test_published_ports_reach_the_arm_lab_and_viewer_from_the_host(
     stack.run("run", "--rm", "-T", "--no-deps", "test", "python", "-c", probe, timeout_s=120)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="through published ports the driver's datagrams arrive from Docker's proxy, not from "
-    "the endpoint its handshake names, and the emulator drops them (udp_foreign)",
-)
 def test_vendor_driver_on_the_host_drives_the_published_arm(published: str) -> None:
     """`ip_address:=127.0.0.1` for ROS 2, LeRobot or the vendor's demos on a Docker Desktop."""
     ta = pytest.importorskip("trossen_arm")

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import errno
-import itertools
-import os
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
@@ -23,26 +21,12 @@ from client.driver import ArmDriver, Reception
 from client.lab import LabClient
 from emulator.config import load
 from emulator.io import Daemon
-from protocol.ports import controller_ports_free, free_port
+from hostio.ports import free_loopback, free_port
 from protocol.wire import JointInput, Mode, RobotInput, RobotOutput
 
 NUM_JOINTS = 7
 T = TypeVar("T")
 ATTEMPTS = 5
-
-
-_candidates = itertools.count(os.getpid() % 5000)
-"""Addresses 127.0.200.2 onwards, offset by the pid so parallel test runs start apart (the
-shared conftest hands out 127.0.100+.x, the interop harness 127.0.0.21–250)."""
-
-
-def free_loopback() -> str:
-    for _ in range(500):
-        n = next(_candidates) % 10_000
-        ip = f"127.0.{200 + n // 250}.{n % 250 + 2}"
-        if controller_ports_free(ip):
-            return ip
-    raise RuntimeError("no free loopback address for an emulated arm")
 
 
 def address(d: Daemon) -> tuple[str, int]:

@@ -17,9 +17,9 @@ from client.driver import ArmDriver
 from client.lab import LabClient, LabError
 from emulator.config import TOKEN_ENV, ConfigError, load
 from emulator.core.timing import LoopTiming
+from hostio.ports import free_port
 from protocol.compat import timeout
 from protocol.lab import MAX_LAB_MESSAGE
-from protocol.ports import free_port
 from protocol.wire import Mode
 
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")

@@ -16,9 +16,8 @@ import pytest
 
 from emulator.io.logs import JsonFormatter, TextFormatter, configure_logging, default_log_format
 from emulator.lab import LabConnection
+from hostio.ports import free_loopback, free_port
 from protocol.compat import timeout
-from protocol.ports import free_port
-from tests.conftest import fresh_loopback
 
 TEXT_LINE = re.compile(
     r"^(?P<clock>\d\d:\d\d:\d\d\.\d{3}) (?P<level>[A-Z]+) +(?P<logger>\S+)(?: (?P<arm>\S+))?  "
@@ -125,7 +124,7 @@ async def test_daemon_logs_in_the_format_given_on_its_command_line(fmt: str) -> 
         "--clock",
         "virtual",
         "--arm-ip",
-        fresh_loopback(),
+        free_loopback(),
         "--lab-port",
         str(lab_port),
         "--log-format",

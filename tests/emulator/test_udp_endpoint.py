@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import pytest
 
 from emulator.io.udp import Address, UdpEndpoint
-from tests.conftest import fresh_loopback
+from hostio.ports import free_loopback
 
 STRANGER_DATAGRAMS = 20_000  # 20 000 × 200 B is far past the 1 MiB receive buffer
 DRIVER_DATAGRAMS = 200
@@ -22,7 +22,7 @@ Port = tuple[UdpEndpoint, list[tuple[bytes, Address]]]
 @pytest.fixture
 def port() -> Iterator[Port]:
     got: list[tuple[bytes, Address]] = []
-    endpoint = UdpEndpoint(fresh_loopback(), 0, lambda d, a: got.append((d, a)), lambda: None)
+    endpoint = UdpEndpoint(free_loopback(), 0, lambda d, a: got.append((d, a)), lambda: None)
     yield endpoint, got
     endpoint.close()
 

@@ -1,21 +1,15 @@
 """Hardening tests: the fast versions of `python -m soak`.
 
-They import `fuzz` and `soak` from the repository root (not installed packages), and the
-interop harness through `soak.daemon`.
+They import `fuzz` and `soak` from the repository root (pytest's `pythonpath`), and the
+emulator's process harness through `soak.daemon`.
 """
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
-
-REPO = Path(__file__).resolve().parents[2]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
 if TYPE_CHECKING:
     from soak.daemon import Emulator

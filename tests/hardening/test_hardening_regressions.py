@@ -28,8 +28,8 @@ from emulator.core.assemble import build_arm
 from emulator.core.plants import MujocoPlant
 from emulator.io import tcp
 from fuzz.seeds import captures
+from hostio.ports import free_loopback, free_port
 from protocol.lab import ImpairmentSpec
-from protocol.ports import free_port
 from protocol.wire import (
     ConfigurationAddress,
     ErrorState,
@@ -39,7 +39,7 @@ from protocol.wire import (
     decode_robot_output,
     encode_robot_output,
 )
-from soak.daemon import REPO, Emulator, LabTimeout, harness, kill, lab_call
+from soak.daemon import REPO, Emulator, LabTimeout, kill, lab_call
 
 HANDSHAKE = bytes([0, 127, 0, 0, 1]) + struct.pack("<H", 40000)
 
@@ -237,7 +237,7 @@ def test_an_overrunning_tick_does_not_starve_the_daemon() -> None:
     (faulthandler: plants.py step ← firmware.py tick ← server.py _run_tick ← _on_tick_timer).
     Fixed meanwhile (server.py MAX_CATCH_UP); kept as the regression test, with every tick
     slowed to 3 ms against the 2 ms period."""
-    ip, port = harness.next_address(), free_port()
+    ip, port = free_loopback(), free_port()
     proc = _slow_tick_daemon(ip, port)
     try:
         assert proc.stderr is not None

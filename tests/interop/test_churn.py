@@ -14,7 +14,7 @@ from __future__ import annotations
 import sys
 
 import pytest
-from interop_harness import REPO, Emulator
+from interop_harness import Emulator
 
 pytest.importorskip(
     "trossen_arm", reason="vendor driver trossen_arm not importable (no wheel for this platform)"
@@ -22,8 +22,6 @@ pytest.importorskip(
 if not sys.platform.startswith("linux"):
     pytest.skip("reads /proc", allow_module_level=True)
 
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 from soak.churn import churn
 
 pytestmark = pytest.mark.interop

@@ -18,7 +18,9 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
-from interop_harness import REPO, Emulator, next_address
+from interop_harness import REPO, Emulator
+
+from hostio.ports import free_loopbacks
 
 pytest.importorskip(
     "trossen_arm", reason="vendor driver trossen_arm not importable (no wheel for this platform)"
@@ -87,7 +89,7 @@ def expect_line(process: subprocess.Popen[str], what: str) -> str:
 def test_four_arms_four_vendor_drivers_at_once(
     start_emulator: Callable[..., Emulator],
 ) -> None:
-    extra = [next_address() for _ in range(ARMS - 1)]
+    extra = free_loopbacks(ARMS - 1)
     emu = start_emulator(*[a for ip in extra for a in ("--arm-ip", ip)])
     ips = [emu.ip, *extra]
     reply = emu.lab("status")

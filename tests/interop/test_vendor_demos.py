@@ -23,7 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from interop_harness import Emulator, next_address, wait_until
+from interop_harness import Emulator, wait_until
+
+from hostio.ports import free_loopback
 
 ta = pytest.importorskip(
     "trossen_arm", reason="vendor driver trossen_arm not importable (no wheel for this platform)"
@@ -56,7 +58,7 @@ def start_two(start_emulator: Callable[..., Emulator], *flags: str) -> Emulator:
     another run takes it meanwhile (the daemon exits on the bind), try a fresh one."""
     for attempt in range(3):
         try:
-            return start_emulator("--plant", "wxai", *flags, "--arm-ip", next_address())
+            return start_emulator("--plant", "wxai", *flags, "--arm-ip", free_loopback())
         except AssertionError:
             if attempt == 2:
                 raise
@@ -148,7 +150,7 @@ def _answers(ip: str) -> bool:
 def test_set_manual_ip(one: Emulator) -> None:
     """After the reboot the arm answers at the new address (a free loopback one standing in
     for 192.168.1.3) and the lab shows it there; the old address no longer answers."""
-    old, new = one.ip, next_address()
+    old, new = one.ip, free_loopback()
 
     def moved() -> None:
         wait_until(lambda: chk.ips_of(one) == [new], 3.0, f"the lab to show the arm at {new}")

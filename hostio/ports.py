@@ -6,9 +6,10 @@ needs an address of its own; the lab's and a viewer's ports are picked free.
 
 from __future__ import annotations
 
+import random
 import socket
 
-from .wire import TCP_PORT, UDP_PORT
+from protocol.wire import TCP_PORT, UDP_PORT
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -30,3 +31,26 @@ def controller_ports_free(ip: str) -> bool:
     except OSError:
         return False
     return True
+
+
+def free_loopback(rng: random.Random | None = None) -> str:
+    """A random loopback address in 127.200.0.2–127.253.255.253 whose controller ports are free.
+
+    The driver cannot choose ports, so each emulated arm needs its own address; random ones,
+    probed, stay apart even when several runs (tests, a benchmark, a soak) share the machine.
+    """
+    rng = rng or random.Random()
+    for _ in range(500):
+        ip = f"127.{rng.randrange(200, 254)}.{rng.randrange(0, 256)}.{rng.randrange(2, 254)}"
+        if controller_ports_free(ip):
+            return ip
+    raise RuntimeError("no loopback address with the controller's ports 50000/50001 free")
+
+
+def free_loopbacks(count: int) -> list[str]:
+    """`count` distinct free loopback addresses (see `free_loopback`)."""
+    out: list[str] = []
+    while len(out) < count:
+        if (ip := free_loopback()) not in out:
+            out.append(ip)
+    return out
