@@ -18,28 +18,22 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
-import signal
 import sys
 import time
-from collections import deque
-from collections.abc import AsyncIterator
 from typing import Any
 
 import numpy as np
 
-from hostio.ports import free_port
+from hostio.ports import free_loopbacks
 
 from . import HostLoad, Options, Row, register
-from .procs import die_with_parent
+from .procs import daemon, die_with_parent
 
 RATE_HZ = 500.0
 PERIOD_S = 1.0 / RATE_HZ
-DAEMON_IP = "127.0.0.61"
 BASELINE_IP = "127.0.0.62"
 START_TIMEOUT_S = 30.0
-STOP_TIMEOUT_S = 10.0
 CPU_TICKS = 5000
 CPU_WARMUP = 500
 TARGET_IDLE_P99_MS = 0.2
@@ -47,63 +41,12 @@ TARGET_LOADED_P99_MS = 0.5
 PLANTS = ("wxai", "double-integrator")
 
 
-# --- the daemon under test ---------------------------------------------------------------------
-
-
-@contextlib.asynccontextmanager
-async def daemon(plant: str = "wxai") -> AsyncIterator[int]:
-    """A fresh `python -m emulator` on DAEMON_IP; yields its lab port, stops it with SIGINT.
-
-    Its stderr is read for the whole run (a full pipe would stall the daemon's loop).
-    """
-    port = free_port()
-    proc = await asyncio.create_subprocess_exec(
-        *(sys.executable, "-m", "emulator", "--arm-ip", DAEMON_IP, "--lab-port", str(port)),
-        *("--plant", plant, "--payload-kg", "0"),
-        stdin=asyncio.subprocess.DEVNULL,
-        stdout=asyncio.subprocess.DEVNULL,
-        stderr=asyncio.subprocess.PIPE,
-        preexec_fn=die_with_parent,
-    )
-    tail: deque[str] = deque(maxlen=40)
-    started = asyncio.get_running_loop().create_future()
-
-    async def read_stderr() -> None:
-        assert proc.stderr is not None
-        async for raw in proc.stderr:
-            line = raw.decode(errors="replace").rstrip()
-            tail.append(line)
-            with contextlib.suppress(ValueError):
-                if json.loads(line).get("event") == "start" and not started.done():
-                    started.set_result(None)
-        if not started.done():
-            started.set_exception(RuntimeError("daemon exited:\n" + "\n".join(tail)))
-
-    reader = asyncio.create_task(read_stderr())
-    try:
-        await asyncio.wait_for(started, START_TIMEOUT_S)
-        yield port
-    finally:
-        if proc.returncode is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                await asyncio.wait_for(proc.wait(), STOP_TIMEOUT_S)
-            except asyncio.TimeoutError:
-                proc.kill()  # our own child, by its pid
-                await proc.wait()
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(reader, 2.0)
-
-
-# --- the three client loads ----------------------------------------------------------------
-
-
-async def idle_load(seconds: float) -> dict[str, Any]:
+async def idle_load(ip: str, seconds: float) -> dict[str, Any]:
     await asyncio.sleep(seconds)
     return {}
 
 
-async def host_loop_load(seconds: float) -> dict[str, Any]:
+async def host_loop_load(ip: str, seconds: float) -> dict[str, Any]:
     """The lesson's client shape: `HostLoop` at 100 Hz holding the arm where it is."""
     from client.driver import ArmDriver
     from client.loop import HostLoop, Observation
@@ -123,7 +66,7 @@ async def host_loop_load(seconds: float) -> dict[str, Any]:
                 self.q = obs.q.copy()
             return RobotInput(tuple(JointInput.position_command(float(x)) for x in self.q))
 
-    driver = ArmDriver(DAEMON_IP)
+    driver = ArmDriver(ip)
     await driver.connect()
     try:
         await driver.set_modes((Mode.POSITION,) * 7)
@@ -144,12 +87,12 @@ async def host_loop_load(seconds: float) -> dict[str, Any]:
         await driver.close()
 
 
-async def full_rate_load(seconds: float) -> dict[str, Any]:
+async def full_rate_load(ip: str, seconds: float) -> dict[str, Any]:
     """Send a command, wait for its reply, repeat: as fast as the driver and daemon allow."""
     from client.driver import ArmDriver, ConnectionLost
     from protocol.wire import JointInput, Mode, RobotInput
 
-    driver = ArmDriver(DAEMON_IP)
+    driver = ArmDriver(ip)
     await driver.connect()
     try:
         await driver.set_modes((Mode.POSITION,) * 7)
@@ -202,11 +145,11 @@ async def timerfd_phase(name: str, seconds: float) -> Row:
     from client.lab import LabClient
 
     host = HostLoad()
-    async with daemon("wxai") as port:
-        lab = await LabClient("127.0.0.1", port).connect()
+    async with daemon(free_loopbacks(1), "wxai") as d:
+        lab = await LabClient("127.0.0.1", d.lab_port).connect()
         try:
             before = (await lab.status())["timing"]
-            client = await LOADS[name](seconds)
+            client = await LOADS[name](d.ips[0], seconds)
             status = await lab.status()
         finally:
             await lab.close()

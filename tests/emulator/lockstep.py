@@ -9,9 +9,7 @@ socket, so `drain()` sees it: the order of events is deterministic, nothing slee
 from __future__ import annotations
 
 import asyncio
-import errno
-from collections.abc import AsyncIterator, Awaitable, Callable
-from contextlib import asynccontextmanager
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -19,43 +17,10 @@ import numpy as np
 
 from client.driver import ArmDriver, Reception
 from client.lab import LabClient
-from emulator.config import load
-from emulator.io import Daemon
-from hostio.ports import free_loopback, free_port
 from protocol.wire import JointInput, Mode, RobotInput, RobotOutput
 
 NUM_JOINTS = 7
 T = TypeVar("T")
-ATTEMPTS = 5
-
-
-def address(d: Daemon) -> tuple[str, int]:
-    """The daemon's lab address (set once started)."""
-    assert d.lab_address is not None
-    return (str(d.lab_address[0]), int(d.lab_address[1]))
-
-
-@asynccontextmanager
-async def daemon(*args: str, arms: int = 1) -> AsyncIterator[Daemon]:
-    """An in-process daemon on `arms` free loopback addresses (retried if one is taken
-    between the probe and the bind); `daemon.arms[i].ip` says which."""
-    for attempt in range(ATTEMPTS):
-        argv = ["--lab-port", str(free_port()), *args]
-        for _ in range(arms):
-            argv += ["--arm-ip", free_loopback()]
-        d = Daemon(load(argv))
-        try:
-            await d.start()
-        except OSError as exc:
-            await d.stop()
-            if exc.errno == errno.EADDRINUSE and attempt < ATTEMPTS - 1:
-                continue
-            raise
-        try:
-            yield d
-        finally:
-            await d.stop()
-        return
 
 
 def efforts(values: dict[int, float], mode: Mode = Mode.EFFORT) -> RobotInput:

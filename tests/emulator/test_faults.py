@@ -12,20 +12,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-from lockstep import (
-    Lockstep,
-    address,
-    daemon,
-    efforts,
-    idle,
-    poll_until,
-    positions,
-    rotor_temperatures,
-    truth,
-)
+from lockstep import Lockstep, efforts, idle, poll_until, positions, rotor_temperatures, truth
 
 from client.driver import ArmDriver
 from client.lab import LabClient, LabError
+from harness.inprocess import address, daemon
 from protocol.wire import ConfigurationAddress, ErrorState, JointInput, Mode, RobotInput
 
 DI = ("--plant", "double-integrator", "--clock", "virtual")

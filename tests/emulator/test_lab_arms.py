@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from lockstep import address, daemon, efforts, truth
+from lockstep import efforts, truth
 
 from client.driver import ArmDriver
 from client.lab import LabClient
+from harness.inprocess import address, daemon
 from protocol.lab import ImpairmentSpec
 from protocol.wire import ErrorState, Mode
 

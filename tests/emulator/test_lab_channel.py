@@ -11,12 +11,13 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
-from lockstep import Lockstep, address, daemon, efforts, positions
+from lockstep import Lockstep, efforts, positions
 
 from client.driver import ArmDriver
 from client.lab import LabClient, LabError
 from emulator.config import TOKEN_ENV, ConfigError, load
 from emulator.core.timing import LoopTiming
+from harness.inprocess import address, daemon
 from hostio.ports import free_port
 from protocol.compat import timeout
 from protocol.lab import MAX_LAB_MESSAGE

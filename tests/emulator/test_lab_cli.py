@@ -11,11 +11,12 @@ import json
 import os
 import sys
 
-from lockstep import address, daemon, poll_until
+from lockstep import poll_until
 
 from client.lab import LabClient
 from emulator.config import TOKEN_ENV
 from emulator.io import Daemon
+from harness.inprocess import address, daemon
 from protocol.compat import timeout
 
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")

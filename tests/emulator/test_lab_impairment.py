@@ -12,10 +12,10 @@ import statistics
 from typing import Any
 
 import numpy as np
-from lockstep import address, daemon
 
 from client.driver import ArmDriver
 from client.lab import LabClient
+from harness.inprocess import address, daemon
 from protocol.lab import ImpairmentSpec
 
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")

@@ -14,11 +14,11 @@ import logging
 from ipaddress import IPv4Address
 
 import pytest
-from lockstep import daemon
 
 from client.driver import ArmDriver, ConnectionLost
 from client.lab import LabClient
 from emulator.io import Daemon
+from harness.inprocess import daemon
 from hostio.ports import free_loopback
 from protocol.wire import ConfigurationAddress, IPMethod, RebootRequest
 

@@ -29,7 +29,6 @@ from unittest import mock
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from lockstep import address, daemon
 
 import emulator.__main__ as emulator_main
 import emulator.lab as lab_cli
@@ -45,6 +44,7 @@ from emulator.settings import (
     RATE_HZ,
     TomlFile,
 )
+from harness.inprocess import address, daemon
 from protocol.lab import LabError, parse_request
 from protocol.settings import (
     IMPAIRMENT,
