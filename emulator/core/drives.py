@@ -110,6 +110,10 @@ class ModeMasks:
     them at all."""
     v_on: np.ndarray
     gains: np.ndarray
+    v_clip: np.ndarray
+    """The bound on the drive's velocity target, motor units: velocity_max, except in position
+    mode, where the motor clips the commanded feed-forward (the plan does) but not what its
+    position loop asks for, so a step it cannot follow overspeeds and trips the limit check."""
     any_effort: bool
     any_wall: bool
     integrate_pos: bool
@@ -134,6 +138,7 @@ class ModeMasks:
             base + np.where(pos, 2, 1),
             pos | vel,
             gains,
+            np.where(pos, np.inf, t.vmax_motor),
             bool(np.count_nonzero(effort)),
             bool(np.count_nonzero(wall)),
             bool(np.count_nonzero(gains[1])),
@@ -163,6 +168,7 @@ class Plan:
     """Effort feed-forward in motor units (τ_ff / scale)."""
     brake: np.ndarray | None
     """The joints in an effort mode (braked to their velocity limit), None if none are."""
+    v_clip: np.ndarray
     integrate_pos: bool
     integrate_vel: bool
     """Whether any joint's integral gain is non-zero (most modes have no ki)."""
@@ -230,6 +236,7 @@ def plan(
             imax_vel,
             tau_ff * t.inv_scale,
             m.effort if m.any_effort else None,
+            m.v_clip,
             m.integrate_pos,
             m.integrate_vel,
         ),
@@ -275,7 +282,7 @@ class Drives:
             over = p.brake & (np.abs(qd) >= t.vmax)
             if np.count_nonzero(over):
                 v_target = np.where(over, s_qd, v_target)
-        e_vel = _clip(v_target, t.vmax_motor) - s_qd
+        e_vel = _clip(v_target, p.v_clip) - s_qd
         motor = p.kp_vel * e_vel + p.tau_motor
         if p.integrate_vel or self._vel_live:
             self.i_vel = _clip(self.i_vel + p.ki_vel * e_vel, p.imax_vel)

@@ -276,11 +276,15 @@ def _pchip_ok(run: dict[str, Any], sleep: list[float]) -> None:
     # bounds assert the outcome (home reached, the trajectory followed), not the host.
     assert run["home_error"] < 0.1, "the trajectory's home hold (3–4 s) is reached"
     assert run["worst_tracking"] < 0.5, "the trajectory is followed"
-    back = [
+    near(run["end"][:6], _clamped(sleep)[:6], 0.02, "back at the start pose")
+
+
+def _clamped(pose: list[float]) -> list[float]:
+    """Where the controller takes a position command: clamped to the joints' limits."""
+    return [
         min(max(q, lim.position_min), lim.position_max)
-        for q, lim in zip(sleep, LIMITS[:7], strict=True)
+        for q, lim in zip(pose, LIMITS[:7], strict=True)
     ]
-    near(run["end"][:6], back[:6], 0.02, "back at the start pose")
 
 
 def test_move(one: Emulator) -> None:
@@ -300,23 +304,21 @@ def _peak_wrist_velocity(sampler: Sampler) -> float:
     return max(abs(s[2][0][5]) for s in sampler.samples)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the π step of joint 5 in 0 s trips no error: the wrist follows it with a sampled "
-    "peak of 9.2 rad/s, under its 9.42 rad/s velocity_max (tolerance 0)",
-)
 def test_error_recovery_and_logging(one: Emulator, tmp_path: Path) -> None:
-    """The step the arm cannot follow raises; after cleanup + configure(clear_error) the arm
-    returns to sleep; the driver's log lines reach the demo's Python logging file."""
+    """The step the arm cannot follow raises: the wrist's position loop asks more than its
+    velocity limit, the joint overspeeds and the firmware latches joint_limit_exceeded. After
+    cleanup + configure(clear_error) the arm returns to sleep (the sagged start pose, clamped
+    to the limits as every position command is); the driver's log lines reach the demo's
+    Python logging file."""
     with Sampler(one) as sampler:
         obs = mot.error_recovery_and_logging([one.ip], log=str(tmp_path / "demo.log"))
     print(f"error recovery: peak |v5| = {_peak_wrist_velocity(sampler):.3f} rad/s")
     assert "Controller firmware version" in obs["log"], "the driver logs through Python logging"
     near(obs["home"][:6], HOME, JOINT_TOL, "home")
-    near(obs["end"][:6], obs["sleep"][:6], JOINT_TOL, "back at sleep")
+    near(obs["end"][:6], _clamped(obs["sleep"])[:6], JOINT_TOL, "back at sleep")
     assert obs["error_information"] == "No error"
     assert obs["error"] is not None, "the discontinuity raised"
-    assert "Joint limit exceeded" in obs["error"] or "Joint 5" in obs["error"], obs["error"]
+    assert "Joint 5 velocity limit exceeded" in obs["error"], obs["error"]
 
 
 # --- effort modes -------------------------------------------------------------------------------
