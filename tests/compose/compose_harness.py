@@ -9,7 +9,9 @@ Prerequisites, checked in order; a missing one skips the suite with a one-line r
 fails it when INERVE_COMPOSE_REQUIRED=1 (as .ci/run sets, so CI cannot pass by skipping):
 the docker CLI, a reachable daemon, compose (the v2 plugin or docker-compose 1.29). The images
 build their wheels from the package index, or from docker/wheelhouse/ when it holds any; such
-a wheelhouse older than pyproject.toml is refreshed first with docker/build-wheelhouse.sh.
+a wheelhouse older than pyproject.toml is refreshed first with docker/build-wheelhouse.sh,
+and an empty one is filled by it when the images' own pip finds no index (a host whose pip
+trusts a TLS proxy the containers do not know).
 BASE_IMAGE: the environment's, else the local debootstrap image when it exists
 (docker/build-base-image.sh), else the Dockerfile's default (the official image, pulled).
 """
@@ -100,13 +102,14 @@ def compose_command() -> list[str]:
     raise AssertionError("unreachable")
 
 
-def refresh_wheelhouse() -> None:
-    """A wheelhouse in use (it holds wheels) gets what pyproject.toml asks for since it was made.
+def refresh_wheelhouse(fill: bool = False) -> None:
+    """A wheelhouse in use (it holds wheels) gets what pyproject.toml asks for since it was made;
+    with `fill`, an empty one is filled.
 
     The images install from it alone when it holds any wheel, so a dependency added since
     would fail their build; without one they use the index and there is nothing to do.
     """
-    if not any(WHEELHOUSE.glob("*.whl")):
+    if not fill and not any(WHEELHOUSE.glob("*.whl")):
         return
     built = WHEELHOUSE / ".built"
     if built.exists() and built.stat().st_mtime >= (REPO / "pyproject.toml").stat().st_mtime:
@@ -347,7 +350,15 @@ def stack_up(services: tuple[str, ...] = ("emulator", "wxai")) -> Iterator[Stack
     refresh_wheelhouse()
     stack = Stack(command, base_image=base_image())
     try:
-        stack.run("build", timeout_s=BUILD_TIMEOUT_S)
+        try:
+            stack.run("build", timeout_s=BUILD_TIMEOUT_S)
+        except AssertionError as exc:
+            # The images' pip reached no index (say TLS this host's pip is configured to trust
+            # and a container is not): fetch the wheels here, as the registry-less path does.
+            if any(WHEELHOUSE.glob("*.whl")) or "No matching distribution" not in str(exc):
+                raise
+            refresh_wheelhouse(fill=True)
+            stack.run("build", timeout_s=BUILD_TIMEOUT_S)
         stack.run("up", "-d", *services, timeout_s=300)
         for service in services:
             stack.wait_healthy(service)
