@@ -36,7 +36,7 @@ class Benchmark:
 
 
 REGISTRY: dict[str, Benchmark] = {}
-MODULES = ("tick_timing", "rtt", "impairment", "scale", "memory", "client_cost")
+MODULES = ("tick_timing", "rtt", "impairment", "scale", "vendor_drivers", "memory", "client_cost")
 """Benchmark modules in print order; a new benchmark adds its module name here."""
 
 

@@ -1,0 +1,167 @@
+"""Vendor drivers: four arms in one daemon, each driven by the vendor's driver without sleeps.
+
+The vendor's teleoperation pattern reads one arm and commands another as fast as the driver
+returns: no sleep in the loop, so each driver process keeps a core as busy as it can. Here four
+such processes (`trossen_arm`, position mode, `get_all_positions` then `set_all_positions(...,
+0.0, False)` in a loop, each on its own arm) share this 2-core machine with the daemon serving
+all four arms. After the drivers have configured and run for a warm-up, the lab's
+`status(reset_timing=True)` opens the daemon's timing window; it closes after the measurement.
+
+The figure is the daemon's tick lateness p99 as a ratio to a bare timerfd loop doing no work,
+measured in the same run, and whether every driver call succeeded (a driver whose daemon thread
+saw no reply raises at its next call). Target: ratio ≤ 2 and no failed call. Beside it, the
+datagram rate the drivers reach (each `set_all_positions` with no goal time is one datagram)
+and the ticks the daemon missed: a p99 counts only the ticks that ran.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import subprocess
+import sys
+import time
+from typing import Any
+
+from hostio.ports import free_loopbacks
+
+from . import HostLoad, Options, Row, register
+from .procs import daemon, fmt, ratio
+from .tick_timing import baseline_phase
+
+ARMS = 4
+WARMUP_S = 2.0
+CONFIGURE_S = 30.0
+TARGET_RATIO = 2.0
+BASELINE = "bare timerfd loop, no work"
+
+WORKER = """
+import json, sys, time
+import trossen_arm as ta
+
+ip, seconds = sys.argv[1], float(sys.argv[2])
+driver = ta.TrossenArmDriver()
+driver.configure(ta.Model.wxai_v0, ta.StandardEndEffector.wxai_v0_follower, ip, False, 5.0)
+driver.set_all_modes(ta.Mode.position)
+hold = list(driver.get_all_positions())
+print("ready", flush=True)
+calls = failures = 0
+error = ""
+end = time.monotonic() + seconds
+while time.monotonic() < end and calls < 10_000_000:
+    try:
+        q = driver.get_all_positions()
+        driver.set_all_positions(hold, 0.0, False)
+        calls += 2
+    except Exception as exc:
+        failures += 1
+        error = str(exc)[:200]
+        break
+driver.cleanup()
+print(json.dumps({"ip": ip, "calls": calls, "failures": failures, "error": error}), flush=True)
+"""
+
+
+def _worker(ip: str, seconds: float) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-c", WORKER, ip, str(seconds)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+async def _line(proc: subprocess.Popen[str], timeout_s: float) -> str:
+    assert proc.stdout is not None
+    line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), timeout_s)
+    if not line:
+        assert proc.stderr is not None
+        raise RuntimeError(f"a driver exited ({proc.poll()}): {proc.stderr.read()[-500:]}")
+    return line.strip()
+
+
+async def _phase(seconds: float) -> Row:
+    from client.lab import LabClient
+
+    ips = free_loopbacks(ARMS)
+    host = HostLoad()
+    async with daemon(ips, "wxai", stop_timeout_s=3.0) as d:
+        lab = await LabClient("127.0.0.1", d.lab_port).connect()
+        workers = [_worker(ip, WARMUP_S + seconds) for ip in ips]
+        try:
+            for proc in workers:
+                assert await _line(proc, CONFIGURE_S) == "ready"
+            await asyncio.sleep(WARMUP_S)
+            start = await lab.status(reset_timing=True)
+            t0 = time.monotonic()
+            await asyncio.sleep(seconds)
+            end = await lab.status(reset_timing=True)
+            window = time.monotonic() - t0
+            results = [json.loads(await _line(p, seconds + CONFIGURE_S)) for p in workers]
+        finally:
+            for proc in workers:
+                if proc.poll() is None:
+                    proc.kill()
+                proc.wait(5.0)
+            with contextlib.suppress(Exception):
+                await lab.close()
+    timing = end["timing"]
+    inputs = sum(
+        b["datagrams"]["in"] - a["datagrams"]["in"]
+        for a, b in zip(start["arms"], end["arms"], strict=True)
+    )
+    return {
+        "name": f"{ARMS} arms, {ARMS} vendor drivers without sleeps",
+        "kind": "vendor_drivers",
+        "window_s": window,
+        "p99_ms": timing.get("lateness_ms_p99"),
+        "max_ms": timing.get("lateness_ms_max"),
+        "missed": int(timing["missed"]),
+        "ticks": int(timing["ticks"]),
+        "calls_per_driver_s": [r["calls"] / (WARMUP_S + seconds) for r in results],
+        "datagrams_in_per_s": inputs / window,
+        "failures": sum(r["failures"] for r in results),
+        "errors": [r["error"] for r in results if r["error"]],
+        "arm_errors": [a["error_state"] for a in end["arms"] if a["error_state"] != "none"],
+        "others_cpu_cores": host.others_cores(),
+    }
+
+
+async def _measure(opts: Options) -> list[Row]:
+    base = await baseline_phase(BASELINE, opts.seconds)
+    row = await _phase(opts.seconds)
+    row["baseline_p99_ms"] = base["p99_ms"]
+    row["p99_ratio"] = ratio(row["p99_ms"], base["p99_ms"])
+    row["met"] = bool(
+        row["p99_ratio"] is not None
+        and row["p99_ratio"] <= TARGET_RATIO
+        and row["failures"] == 0
+        and not row["arm_errors"]
+    )
+    return [base, row]
+
+
+def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
+    base, row = rows
+    rates = ", ".join(f"{r:.0f}" for r in row["calls_per_driver_s"])
+    verdict = "met" if row["met"] else "NOT met"
+    return "\n".join(
+        [
+            f"{'phase':<44} {'p99 ms':>8} {'max ms':>8} {'missed':>7}",
+            f"{BASELINE:<44} {fmt(base['p99_ms'])} {fmt(base['max_ms'])} {base['missed']:>7}",
+            f"{row['name']:<44} {fmt(row['p99_ms'])} {fmt(row['max_ms'])} {row['missed']:>7}",
+            f"ratio to the bare loop: p99 {fmt(row['p99_ratio'], '.2f', 0)}x (target ≤ "
+            f"{TARGET_RATIO:g}x, every call succeeding: {verdict}); calls/s per driver {rates}; "
+            f"failed calls {row['failures']}; arm errors {row['arm_errors'] or 'none'}",
+            f"the daemon took {row['datagrams_in_per_s']:.0f} datagrams/s and missed "
+            f"{row['missed']} of {row['ticks'] + row['missed']} ticks (the bare loop "
+            f"{base['missed']}): the drivers spin both cores, and the daemon gets what is left",
+        ]
+    )
+
+
+@register("vendor_drivers", render=render)
+def run(opts: Options) -> list[Row]:
+    return asyncio.run(_measure(opts))
