@@ -82,7 +82,10 @@ def main(argv: list[str] | None = None) -> int:
         "benchmarks": {},
     }
     sections: list[str] = []
-    for bench in load(args.only):
+    benches = load(args.only)
+    for i, bench in enumerate(benches, 1):
+        # Progress on stderr (the table goes to stdout at the end): a full run takes minutes.
+        print(f"bench: [{i}/{len(benches)}] {bench.name} ...", file=sys.stderr, flush=True)
         t0 = time.monotonic()
         try:
             rows = bench.run(opts)
@@ -97,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         report["benchmarks"][bench.name] = {"rows": rows, "elapsed_s": time.monotonic() - t0}
         sections.append(bench.render(rows, opts, info))
+        print(f"bench: {bench.name} done in {time.monotonic() - t0:.0f} s", file=sys.stderr)
     info["loadavg_end"] = list(os.getloadavg())
     info["cpu_pressure_end"] = cpu_pressure()
     report["elapsed_s"] = time.monotonic() - t_start
