@@ -9,11 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
-import select
-import subprocess
-import sys
-import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -23,10 +18,10 @@ import pytest
 
 from client.__main__ import main as client_main
 from client.driver import ConnectionLost
-from hostio.ports import free_loopback, free_port
+from harness.process import launch, shutdown
+from hostio.ports import free_port
 from tests.client.test_sweep import LESSON
 
-START_TIMEOUT_S = 20.0
 SETTLE_TOL_S = 0.015
 """One host tick (10 ms), plus the lesson's own rounding to 0.01 s."""
 DELAY_STEP_MS = 10
@@ -43,32 +38,12 @@ async def lab_less(plant: str) -> AsyncIterator[str]:
 async def emulator_process(*flags: str) -> AsyncIterator[str]:
     """A realtime emulator in its own process (a daemon in the test's process would share the
     client's interpreter lock, and its 500 Hz loop would stall behind the client's work)."""
-    ip = free_loopback()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "emulator", *flags, "--arm-ip", ip],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        cwd=Path(__file__).resolve().parents[2],
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    emu = launch(*flags)
     try:
-        assert proc.stdout is not None
-        deadline = time.monotonic() + START_TIMEOUT_S
-        seen = b""
-        while b'"event": "start"' not in seen:  # the daemon's own "serving" record
-            remaining = deadline - time.monotonic()
-            ready, _, _ = select.select([proc.stdout], [], [], max(0.0, remaining))
-            line = proc.stdout.readline() if ready else b""
-            if not line:
-                raise RuntimeError(f"the emulator did not start: {seen.decode()[-500:]}")
-            seen += line
-        assert (b"lab off" in seen) == ("--no-lab" in flags)
-        yield ip
+        assert ("lab off" in emu.log_text()) == ("--no-lab" in flags)
+        yield emu.ip
     finally:
-        proc.terminate()
-        proc.wait(10)
-        if proc.stdout is not None:
-            proc.stdout.close()
+        shutdown(emu)
 
 
 @asynccontextmanager
@@ -115,15 +90,19 @@ async def test_the_lesson_experiments_run_on_hardware_without_a_lab_op(tmp_path:
     assert seen == []  # not one connection to where a lab would be
     latency = json.loads((tmp_path / "latency.json").read_text())
     assert latency["received"] > 0
-    bryson = json.loads((tmp_path / "bryson.json").read_text())
-    # One realtime step on a shared 2-vCPU host: a burst of late ticks moves it by a tick or
-    # two (0.54 s seen under load); the sweep test below holds the one-tick figure.
-    assert abs(bryson["step"]["settle_s"] - 0.52) <= 3 * SETTLE_TOL_S
-    assert round(bryson["step"]["peak_u"], 1) == 7.3
     augmented = json.loads((tmp_path / "augmented.json").read_text())
     assert augmented["naive"]["diverged"]  # the host FIFO's 80 ms, past the gain's 60 ms
     assert not augmented["augmented"]["diverged"]
     assert augmented["envelope_stops"]  # ... and the envelope stopped the naive loop
+    bryson = json.loads((tmp_path / "bryson.json").read_text())
+    assert round(bryson["step"]["peak_u"], 1) == 7.3
+    # One realtime step on a shared 2-vCPU host: a burst of late ticks moves it by a tick or
+    # two (0.54 s seen under load); the sweep test below holds the one-tick figure.
+    # More missed deadlines than the tolerance's three ticks can move it further: say so.
+    timing = bryson["step"]["host_timing"]
+    if timing["deadline_misses"] > 3 or timing["stale_ticks"] > STARVED_STALE_TICKS:
+        pytest.skip(f"host starved during the bryson step, its settle not valid: {timing}")
+    assert abs(bryson["step"]["settle_s"] - 0.52) <= 3 * SETTLE_TOL_S, timing
 
 
 async def test_auto_picks_hardware_when_no_lab_answers(
