@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import math
 import signal
 import sys
@@ -19,10 +18,11 @@ from typing import Any
 
 from . import rerun_args
 from .experiments import arm as arm_experiments
-from .experiments import augmented, bryson, latency, mpc, plans, sweep
+from .experiments import augmented, bryson, latency, mpc, plans, report, sweep
 from .experiments.joint_model import ARM_JOINT_STEP, DEFAULT_START_POSE
 from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
+from .experiments.report import status, table_stream, write_json
 from .experiments.session import Session, SessionError, Unreachable
 from .experiments.target import add_connection_options, format_plan, open_session, plan_header
 from .settings import EXIT_USAGE, ConfigError, Parser, declare
@@ -38,7 +38,9 @@ def parser() -> argparse.ArgumentParser:
     p = Parser(prog="python -m client", description=__doc__)
     common = Parser(add_help=False)
     add_connection_options(common)
-    common.add_argument("--json", type=Path, help="write the result here")
+    common.add_argument(
+        "--json", type=Path, metavar="PATH", help="write the result as JSON here ('-': stdout)"
+    )
     rerun_args.add_args(common)
     common.add_argument(
         "--no-progress", action="store_true", help="no progress bar, even on a terminal"
@@ -59,17 +61,31 @@ def parser() -> argparse.ArgumentParser:
         "--arm-joint",
         type=int,
         metavar="J",
-        help="an arm's joint J as the lesson's plant (0 = base yaw, 1 = shoulder): "
-        "external_effort, τ = M_jj·u, the other joints held",
+        help="an arm's joint J (index) as the lesson's plant (0 = base yaw, 1 = shoulder): "
+        "external_effort, τ = M_jj·u, the other joints held (default: the double integrator)",
     )
     s.add_argument(
         "--start-pose",
         type=_floats,
         default=DEFAULT_START_POSE,
-        help="--arm-joint: the pose the arm starts in and is held at (7 values)",
+        help="--arm-joint: the pose the arm starts in and is held at, 7 values in rad",
     )
     s.add_argument(
-        "--payload-kg", type=float, default=0.0, help="--arm-joint: the payload fitted (M_jj)"
+        "--payload-kg", type=float, default=0.0, help="--arm-joint: the payload fitted (M_jj), kg"
+    )
+    s.add_argument(
+        "--settle-max-s",
+        type=float,
+        metavar="S",
+        help="check: each step settles (1 %%) within this, s (default: within the 3 s run)",
+    )
+    s.add_argument(
+        "--settle-tol-s",
+        type=float,
+        default=sweep.SETTLE_TOL_S,
+        metavar="S",
+        help="check: ... and within this of the linear model's settling time, s "
+        "(double integrator only)",
     )
 
     a = sub.add_parser(
@@ -77,10 +93,10 @@ def parser() -> argparse.ArgumentParser:
     )
     a.add_argument("--delay-ms", type=float, default=80.0, help="uplink delay (whole ticks)")
     _tolerances(a)
-    a.add_argument("--step", type=float, default=0.05)
+    a.add_argument("--step", type=float, default=0.05, help="position step from rest, rad")
 
     lat = sub.add_parser("latency", parents=[common], help="RTT histogram, loss, implications")
-    lat.add_argument("--seconds", type=float, default=10.0)
+    lat.add_argument("--seconds", type=float, default=10.0, help="probe duration, s")
     lat.add_argument(
         "--resolution-ms",
         type=float,
@@ -90,13 +106,19 @@ def parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bryson", parents=[common], help="Bryson's rule, the design, checkpoints")
     _tolerances(b)
-    b.add_argument("--step", type=float, default=0.05)
+    b.add_argument("--step", type=float, default=0.05, help="position step from rest, rad")
     m = sub.add_parser("mpc", parents=[common], help="clipped LQR vs constrained MPC, delays")
     m.add_argument("--u-max", type=float, default=8.0, help="actuator effort limit, rad/s²")
     m.add_argument("--horizon", type=int, default=40, help="MPC horizon N, host ticks")
-    m.add_argument("--delay-ms", type=float, nargs="+", default=[40.0, 80.0])
-    m.add_argument("--v-max", type=float, help="optional MPC velocity bound, rad/s")
-    m.add_argument("--step", type=float, default=0.05)
+    m.add_argument(
+        "--delay-ms",
+        type=float,
+        nargs="+",
+        default=[40.0, 80.0],
+        help="uplink delays of the delayed rows, ms (whole host ticks)",
+    )
+    m.add_argument("--v-max", type=float, help="optional MPC velocity bound, rad/s (default: none)")
+    m.add_argument("--step", type=float, default=0.05, help="position step from rest, rad")
     arm_experiments.add_parser(sub, [common])
     return declare(p)  # every declared value checked while parsing (client/settings.py)
 
@@ -138,6 +160,8 @@ def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[st
             arm_joint=args.arm_joint,
             start_pose=tuple(args.start_pose),
             payload_kg=args.payload_kg,
+            settle_max_s=args.settle_max_s,
+            settle_tol_s=args.settle_tol_s,
         )
         return (
             _sweep_units(ss),
@@ -197,11 +221,12 @@ def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[st
 
 async def run(args: argparse.Namespace, sink: TraceSink) -> dict[str, Any]:
     units, runner, table = experiment(args)
+    out = table_stream(args.json)
     if args.dry_run:
         result = {**plan_header(args), **plans.plan(args)}
-        print(format_plan(result))
+        print(format_plan(result), file=out)
         sink.close()
-        _write_json(args, result)
+        write_json(args.json, result)
         return result
     progress = Progress(units, sys.stderr.isatty() and not args.no_progress)
     session: Session | None = None
@@ -214,28 +239,22 @@ async def run(args: argparse.Namespace, sink: TraceSink) -> dict[str, Any]:
             await session.close()
         written = sink.close()
     text = table(result)
-    print(text)
+    print(text, file=out, flush=True)
     sink.log_text(f"{args.experiment} table", text)
     if written:
         result["rerun"] = written
         cost = sink.cost.summary()
         result["rerun_cost"] = cost
-        print(
+        status(
             f"traces: {written} ({cost['runs']} runs, {cost['ticks']} ticks; "
             f"{cost['record_us_per_tick']:.2f} µs/tick in the experiment, "
             f"{cost['worker_us_per_tick']:.1f} µs/tick on the rerun thread)"
         )
     if sink.dropped:
         result["rerun_dropped"] = list(sink.dropped)
-        print(f"traces: {len(sink.dropped)} of {len(sink.recorded)} runs dropped (no viewer)")
-    _write_json(args, result)
+        status(f"traces: {len(sink.dropped)} of {len(sink.recorded)} runs dropped (no viewer)")
+    write_json(args.json, result)
     return result
-
-
-def _write_json(args: argparse.Namespace, result: dict[str, Any]) -> None:
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1) + "\n")
 
 
 def hold_until_interrupted() -> None:
@@ -276,20 +295,21 @@ def _main(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         print(f"{p.prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     if args.experiment == "arm":  # the coupled arm keeps its own sink (the 3D arm)
-        asyncio.run(arm_experiments.run(args))
-        return 0
+        result = asyncio.run(arm_experiments.run(args))
+        return report.exit_status(result["experiment"], result, table_stream(args.json))
     sink = TraceSink(target, args.experiment)
     if sink.serving:
-        print(f"rerun: serving at {sink.url} (view: rerun {sink.url})", file=sys.stderr, flush=True)
+        status(f"rerun: serving at {sink.url} (view: rerun {sink.url})")
     try:
-        asyncio.run(run(args, sink))
+        result = asyncio.run(run(args, sink))
+        code = report.exit_status(args.experiment, result, table_stream(args.json))
         if sink.serving:
             sys.stdout.flush()
-            print("rerun: still serving for late viewers; Ctrl-C stops", file=sys.stderr)
+            status("rerun: still serving for late viewers; Ctrl-C stops")
             hold_until_interrupted()
     finally:
         sink.stop()
-    return 0
+    return code
 
 
 if __name__ == "__main__":

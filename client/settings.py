@@ -45,7 +45,7 @@ Q_TOL = Setting(
     "q_tol", float, LESSON_TOLERANCES[0], "position tolerance", "rad", 1e-6, _JOINT0.position_max
 )
 V_TOL = Setting("v_tol", float, LESSON_TOLERANCES[1], "velocity tolerance", "rad/s", 1e-6, 100.0)
-U_TOL = Setting("u_tol", float, LESSON_TOLERANCES[2], "command tolerance", "rad/s^2", 1e-6, 1e4)
+U_TOL = Setting("u_tol", float, LESSON_TOLERANCES[2], "command tolerance", "rad/s²", 1e-6, 1e4)
 STEP = Setting(
     "step",
     float,
@@ -76,6 +76,26 @@ DELAY_MS = Setting(
     0.0,
     10_000.0,
 )
+SETTLE_MAX_S = Setting(
+    "settle_max_s",
+    float,
+    None,
+    "check: each step settles (1 %) within this (default: within the 3 s run)",
+    "s",
+    0.0,
+    3600.0,
+    lo_open=True,
+)
+SETTLE_TOL_S = Setting(
+    "settle_tol_s",
+    float,
+    0.02,
+    "check: each step settles within this of the linear model's settling time (double "
+    "integrator only)",
+    "s",
+    0.0,
+    3600.0,
+)
 SECONDS = Setting("seconds", float, 10.0, "probe duration", "s", 0.0, 3600.0, lo_open=True)
 RESOLUTION_MS = Setting(
     "resolution_ms", float, 1.0, "virtual clock: the step replies are timed with", "ms", 0.01, 100.0
@@ -84,7 +104,7 @@ RESOLUTION_MS = Setting(
 COMMON = {s.name: s for s in (RATE_HZ, LAB_PORT)}
 """Options every experiment shares (the arm experiments too)."""
 EXPERIMENTS: dict[str, dict[str, Setting]] = {
-    "sweep": {s.name: s for s in (R, Q_TOL, V_TOL, SWEEP_STEP)},
+    "sweep": {s.name: s for s in (R, Q_TOL, V_TOL, SWEEP_STEP, SETTLE_MAX_S, SETTLE_TOL_S)},
     "augmented": {s.name: s for s in (DELAY_MS, Q_TOL, V_TOL, U_TOL, STEP)},
     "latency": {s.name: s for s in (SECONDS, RESOLUTION_MS)},
     "bryson": {s.name: s for s in (Q_TOL, V_TOL, U_TOL, STEP)},
@@ -92,7 +112,8 @@ EXPERIMENTS: dict[str, dict[str, Setting]] = {
 
 
 def declare(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """`parser` with each declared flag's `type=` replaced by its declaration's check.
+    """`parser` with each declared flag's `type=` replaced by its declaration's check, and every
+    flag's help saying its unit (from the declaration) and its default.
 
     The flags stay where `client.__main__` defines them; only their conversion changes, so
     an experiment added there without a declaration keeps argparse's own conversion. The
@@ -107,6 +128,27 @@ def _declare(parser: argparse.ArgumentParser, settings: dict[str, Setting]) -> N
         setting = settings.get(action.dest)
         if setting is not None and action.type is not None:
             action.type = setting.argtype()
+        if action.option_strings and action.help != argparse.SUPPRESS:
+            action.help = _help(action, setting)
         if isinstance(action, argparse._SubParsersAction):
             for name, sub in action.choices.items():
                 _declare(sub, {**COMMON, **EXPERIMENTS.get(name, {})})
+
+
+def _help(action: argparse.Action, setting: Setting | None) -> str:
+    """The flag's help, completed: a declared flag without one gets its declaration's (what it
+    is and what it takes, unit included); every flag with a default says it."""
+    text = action.help or ""
+    if setting is not None:
+        if not text:
+            text = f"{setting.help}: {setting.allowed()}".replace("%", "%%")
+        elif setting.unit and setting.unit not in text:
+            text = f"{text}, {setting.unit}"
+    default = action.default
+    if default in (None, False, argparse.SUPPRESS) or "default" in text:
+        return text
+    if isinstance(default, list | tuple):
+        shown = " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in default)
+    else:
+        shown = f"{default:g}" if isinstance(default, float) else str(default)
+    return f"{text} (default {shown})"

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..control import augment_cost, delay_augment, delayed_closed_loop, dlqr, spectral_radius
 from ..loop import Trace
+from .checks import Check, as_dicts
 from .lesson import LESSON_TOLERANCES, bryson_design, finite, plant
 from .metrics import host_timing, step_figures
 from .session import Session
@@ -39,6 +40,9 @@ class AugmentedSettings:
 
 
 RUNS = ("undelayed", "naive", "augmented")
+SHIFT_TOL_RAD = 1e-6
+"""Virtual clock: augmented = undelayed shifted by d ticks, up to float32 on the wire (one ulp
+at 0.05 rad is 3.7e-9 rad; the runs measured within 1e-7)."""
 
 
 def _figures(trace: Trace, step: float, rho: float) -> dict[str, Any]:
@@ -120,7 +124,41 @@ async def run_augmented(
         }
     await session.fresh_start(0.0)
     result["shift"] = shift_error(traces["augmented"], traces["undelayed"], d)
+    result["checks"] = as_dicts(checks(result, settings, session.clock == "virtual"))
     return result
+
+
+def checks(result: dict[str, Any], settings: AugmentedSettings, lockstep: bool) -> list[Check]:
+    """The undelayed and augmented loops settle; the naive one does what its spectral radius
+    says (diverges when ρ >= 1); in lockstep the augmented run is the undelayed one, d ticks
+    late (in realtime the delay is not a whole number of ticks, so only the settling is)."""
+    within = settings.step_seconds
+    naive = result["naive"]
+    out = [
+        Check.settles("undelayed Bryson loop settles", result["undelayed"]["settle_s"], within),
+        Check.settles("augmented LQR settles", result["augmented"]["settle_s"], within),
+        (
+            Check.never_settles(
+                f"naive gain at ρ = {naive['spectral_radius']:.3f}", naive["settle_s"]
+            )
+            if naive["spectral_radius"] >= 1
+            else Check.settles(
+                f"naive gain at ρ = {naive['spectral_radius']:.3f} settles",
+                naive["settle_s"],
+                within,
+            )
+        ),
+    ]
+    if lockstep:
+        out.append(
+            Check.at_most(
+                "augmented = undelayed shifted by d ticks (max |Δq|)",
+                result["shift"]["max_abs_err_rad"],
+                SHIFT_TOL_RAD,
+                "rad",
+            )
+        )
+    return out
 
 
 def format_table(result: dict[str, Any]) -> str:

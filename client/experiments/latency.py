@@ -31,6 +31,7 @@ from ..control import bryson, delay_phase_deg
 from ..driver import ArmDriver, ConnectionLost, Reception
 from ..lab import LabClient
 from ..loop import Trace, fixed_rate
+from .checks import Check, as_dicts
 from .lesson import LESSON_TOLERANCES, bryson_design, lqr_design
 from .session import Session
 from .sweep import LESSON_R
@@ -253,6 +254,9 @@ async def run_latency(
         "loss_pct": 100.0 * lost / probe.sent if probe.sent else 0.0,
         "deadline_misses": probe.trace.deadline_misses,
         "lateness_ms_p99": float(np.percentile(probe.trace.lateness_ms, 99)),
+        # Nothing to measure without a reply. Not "every poll answered": the lab may be losing
+        # or duplicating datagrams on purpose, and the table reports it.
+        "checks": as_dicts([Check.at_least("replies received", probe.received, 1)]),
     }
     if len(rtt) == 0:
         result["rtt_ms"] = None

@@ -7,6 +7,8 @@ hardware. Over the socket, at 100 Hz, each from rest to the step:
 * the aggressive LQR (R = 1/1024: 25 rad/s² wanted), clipped by the actuator;
 * the Bryson LQR (R = 1/64: it never reaches the bound on the lesson's step);
 * MPC with the aggressive cost, |u| <= u_max, horizon N, solved every tick (DAQP);
+* the fast cost (Q = diag(400, 1/4), R = 1/65536), which only a constrained controller can
+  use: clipped LQR with it, and MPC with it;
 * at each uplink delay (40, 80 ms): the naive Bryson gain, the delay-augmented Bryson LQR,
   and MPC on the augmented model z = (x, u_{k-d}, …, u_{k-1}) with the aggressive cost.
 
@@ -31,17 +33,44 @@ from typing import Any
 
 import numpy as np
 
-from ..control import augment_cost, delay_augment, dlqr, finite_horizon_lqr
+from ..control import (
+    augment_cost,
+    delay_augment,
+    delayed_closed_loop,
+    dlqr,
+    finite_horizon_lqr,
+    spectral_radius,
+)
 from ..control.mpc import Mpc, Solver, StateBound, first_move_gain
 from ..joint_control import JointMpc, JointStateFeedback
 from ..loop import Controller, Observation, Trace
+from .checks import Check, as_dicts
 from .lesson import LESSON_TOLERANCES, bryson_design, finite, lqr_design, plant
 from .metrics import step_figures
 from .session import Session
 
 AGGRESSIVE_R = 1 / 1024
+FAST_V_TOL = 2.0
+FAST_R = 1 / 65536
+"""The fast cost: Bryson's rule with a 2 rad/s velocity tolerance, Q = diag(400, 1/4), and a
+command that is almost free, R = 1/65536 (= 1/256², the lesson's R sequence two steps on).
+
+MPC's point is that the bound is in the problem, so its cost need not keep the command small:
+with R → 0 and the bound doing the limiting, the plan approaches the time-optimal bang-bang
+(accelerate at +u_max, brake at −u_max: 2·sqrt(0.05/8) = 0.16 s for the lesson's step). The
+velocity weight sets the final approach: the cheap-control loop slides in along q̇ = −(√Q11/√Q22)·q,
+a time constant of 1/40 s here. Chosen by simulating the 0.05 rad step on the ZOH model, |u| <= 8,
+N = 40 (Q22 from 1 to 1e-4, R from 1/1024 to 1e-8): with Q22 = 1 (the lesson's) no R settles
+sooner than 0.26 s (the 1/20 s slide is the limit); with Q22 = 1/4 and R <= 1/16384 MPC settles
+in 0.16 s without overshoot, the time-optimal figure; a smaller Q22 (1/9 and below) makes the
+plan itself overshoot (1-2.6 mrad, settling in 0.19-0.21 s). The same cost as an LQR gain
+(K ≈ (2400, 93)) asks ~118 rad/s² and, clipped, overshoots and settles later."""
 SWEEP_N = (1, 2, 5, 10, 20, 30, 40, 60, 80)
 MATCH_TOL = 1e-6
+OVERSHOOT_TOL_RAD = 1e-5
+"""MPC's overshoot may exceed its plans' largest prediction by this much: positions cross the
+wire as float32 (an ulp at 0.5 rad is 6e-8), and in realtime the command lands a fraction of a
+firmware tick later than the model assumes. 1e-5 rad is 2 % of the 1 % band of the 0.05 rad step."""
 
 
 @dataclass(frozen=True)
@@ -62,7 +91,7 @@ class MpcSettings:
 
     @property
     def runs(self) -> int:
-        return 3 + 3 * len(self.delays_ms) + (2 if self.large_step else 0)
+        return 5 + 3 * len(self.delays_ms) + (2 if self.large_step else 0)
 
 
 @dataclass
@@ -142,6 +171,11 @@ def _r() -> np.ndarray:
     return np.array([[AGGRESSIVE_R]])
 
 
+def fast_cost() -> tuple[np.ndarray, np.ndarray]:
+    """(Q, R) of the fast cost (see FAST_R)."""
+    return np.diag([1 / LESSON_TOLERANCES[0] ** 2, 1 / FAST_V_TOL**2]), np.array([[FAST_R]])
+
+
 async def run_mpc(
     session: Session,
     settings: MpcSettings,
@@ -157,9 +191,12 @@ async def run_mpc(
     session.effort_max = settings.u_max
     overshoots: list[dict[str, Any]] = []
 
-    def mpc(d: int, step: float) -> JointMpc:
+    Q_fast, R_fast = fast_cost()
+    fast = dlqr(A, B, Q_fast, R_fast)[0]
+
+    def mpc(d: int, step: float, cost: tuple[np.ndarray, np.ndarray] = (Q, _r())) -> JointMpc:
         Aa, Ba = delay_augment(A, B, d)
-        Qa, Ra = augment_cost(Q, _r(), d)
+        Qa, Ra = augment_cost(*cost, d)
         model = Mpc(
             Aa,
             Ba,
@@ -205,6 +242,8 @@ async def run_mpc(
         await one("lqr aggressive", 0.0, lqr(aggressive, 0, s), s),
         await one("lqr bryson", 0.0, lqr(bry.K, 0, s), s),
         await one("mpc", 0.0, mpc(0, s), s),
+        await one("lqr fast", 0.0, lqr(fast, 0, s), s),
+        await one("mpc fast", 0.0, mpc(0, s, (Q_fast, R_fast)), s),
     ]
     for delay_ms in settings.delays_ms:
         d = settings.ticks(delay_ms)
@@ -223,6 +262,11 @@ async def run_mpc(
         "solver": settings.solver,
         "v_max": settings.v_max,
         "u_max": settings.u_max,
+        "costs": {
+            "aggressive": {"Q": Q.tolist(), "R": AGGRESSIVE_R, "K": aggressive.ravel().tolist()},
+            "bryson": {"Q": Q.tolist(), "R": float(bry.R[0, 0]), "K": bry.K.ravel().tolist()},
+            "fast": {"Q": Q_fast.tolist(), "R": FAST_R, "K": fast.ravel().tolist()},
+        },
         "rows": rows,
     }
     if settings.large_step:
@@ -238,7 +282,67 @@ async def run_mpc(
     await session.fresh_start(0.0)
     result["overshoot"] = overshoots
     result["horizon_sweep"] = horizon_sweep(settings)
+    result["checks"] = as_dicts(checks(result, settings, bry.K))
     return result
+
+
+def checks(result: dict[str, Any], settings: MpcSettings, K_bryson: np.ndarray) -> list[Check]:
+    """What the experiment claims, per row: MPC never commands outside the budget; a loop the
+    linear analysis covers settles (every MPC row; an LQR row that never clipped, when its
+    delayed closed loop has ρ < 1) or, with ρ >= 1, never does; MPC overshoots no more than its
+    own plans predicted; and MPC with the fast cost settles the step sooner than the clipped
+    aggressive LQR. A clipped LQR row has no settling check: once it clips the analysis no
+    longer applies (that is the lesson's point), and its row reports what it did."""
+    A, B = plant(settings.rate_hz)
+    within = settings.step_seconds
+    out: list[Check] = []
+    big = result.get("large_step")
+    tables = [(result["step_rad"], result["rows"])] + (
+        [] if not big else [(big["step_rad"], big["rows"])]
+    )
+    for step, rows in tables:
+        for r in rows:
+            name = f"{r['controller']} {r['delay_ms']:.0f} ms, step {step:g} rad"
+            if r["controller"].startswith("mpc"):
+                out.append(Check.equal(f"{name}: commands beyond the bound", r["violations"], 0))
+                out.append(Check.settles(f"{name}: settles", r["settle_s"], within))
+                continue
+            if r["violations"]:
+                continue
+            d = settings.ticks(r["delay_ms"]) if r["controller"] == "lqr naive" else 0
+            rho = spectral_radius(delayed_closed_loop(A, B, K_bryson.ravel(), d)) if d else 0.0
+            if rho >= 1:
+                out.append(Check.never_settles(f"{name} (ρ = {rho:.3f})", r["settle_s"]))
+            else:
+                out.append(Check.settles(f"{name}: settles", r["settle_s"], within))
+    for o in result["overshoot"]:
+        if o["predicted_rad"] is None:
+            continue
+        out.append(
+            Check.at_most(
+                f"{o['controller']} {o['delay_ms']:.0f} ms, step {o['step_rad']:g} rad: "
+                "overshoot within its plans' prediction",
+                o["overshoot_rad"],
+                o["predicted_rad"] + OVERSHOOT_TOL_RAD,
+                "rad",
+            )
+        )
+    rows = {(r["controller"], r["delay_ms"]): r for r in result["rows"]}
+    clipped = rows["lqr aggressive", 0.0]["settle_s"]
+    out.append(
+        Check(
+            "mpc fast settles the step sooner than the clipped aggressive LQR",
+            f"< {'never' if clipped is None else f'{clipped:.2f}'} s",
+            rows["mpc fast", 0.0]["settle_s"],
+            _sooner(rows["mpc fast", 0.0]["settle_s"], clipped),
+            "s",
+        )
+    )
+    return out
+
+
+def _sooner(a: float | None, b: float | None) -> bool:
+    return a is not None and (b is None or a < b - 1e-9)
 
 
 def _table(rows: list[dict[str, Any]]) -> list[str]:

@@ -25,6 +25,7 @@ from ..control import (
 )
 from ..joint_control import NUM_JOINTS
 from ..loop import Trace
+from .checks import Check, as_dicts
 from .joint_model import (
     DEFAULT_START_POSE,
     FIRMWARE_TICK_S,
@@ -37,6 +38,11 @@ from .metrics import diverged, not_at_rest, step_figures
 from .session import Session, SessionError
 
 LESSON_R = (0.25, 0.015625, 0.0009765625)
+SETTLE_TOL_S = 0.02
+"""Measured against modelled settling: two host ticks. The lesson prints settling to the 10 ms
+tick, and in realtime the command takes effect up to a firmware tick after its sample while
+the host's own timer may land a tick late (a realtime `mpc` run settled the Bryson gain in
+0.51 s against the lesson's 0.52 s)."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,10 @@ class SweepSettings:
     """--arm-joint: where the arm starts and the other joints are held (6 joints + gripper)."""
     payload_kg: float = 0.0
     """--arm-joint: the payload the model is told (M_jj depends on it)."""
+    settle_max_s: float | None = None
+    """Each row's step must settle (1 %) within this (None: within the run, step_seconds)."""
+    settle_tol_s: float = SETTLE_TOL_S
+    """... and within this of the linear model's settling time (double integrator only)."""
 
 
 def design(settings: SweepSettings, r: float) -> dict[str, Any]:
@@ -105,10 +115,13 @@ async def run_sweep(
             trace, settings.step, joint, start, None if arm is None else arm.inertia
         )
         extra: dict[str, Any] = {}
-        if arm is not None:
-            tick = 0.0 if session.virtual else FIRMWARE_TICK_S
+        tick = 0.0 if session.virtual else FIRMWARE_TICK_S
+        model = predicted(K, 1.0 / settings.rate_hz, tick, settings.step, settings.step_seconds)
+        if arm is None:
+            extra["model_settle_s"] = model["settle_s"]
+        else:
             extra["model"] = {
-                **predicted(K, 1.0 / settings.rate_hz, tick, settings.step, settings.step_seconds),
+                **model,
                 "dead_band_mrad": 1e3 * arm.stiction_nm / (float(K[0]) * arm.inertia),
             }
             extra["leftovers"] = leftovers(trace, joint, arm.pose, start + settings.step)
@@ -156,7 +169,39 @@ async def run_sweep(
         "Q": np.diag([1 / settings.q_tol**2, 1 / settings.v_tol**2]).tolist(),
         "rows": rows,
         **({} if arm is None else {"arm_joint": arm.as_dict()}),
+        "checks": as_dicts(checks(rows, settings)),
     }
+
+
+def checks(rows: list[dict[str, Any]], settings: SweepSettings) -> list[Check]:
+    """Each row's step settles within the flags' time, and (double integrator) where the linear
+    model says, and its loop diverges at the analytic critical delay, to the sweep's step.
+
+    On an arm joint only the first holds: friction makes the joint come to rest sooner than the
+    frictionless model settles, and diverge no sooner than its critical delay (measured: 130 ms
+    against the model's 120 ms for the gentle gain), so the model is a bound there, not a match.
+    """
+    within = settings.step_seconds if settings.settle_max_s is None else settings.settle_max_s
+    out: list[Check] = []
+    for row in rows:
+        r = f"R = {row['R']:g}"
+        settle = row["settle_s"] if np.isfinite(row["settle_s"]) else None
+        out.append(Check.settles(f"{r}: the step settles (1 %)", settle, within))
+        if settings.arm_joint is not None:
+            continue
+        out.append(
+            Check.near(f"{r}: settling as modelled", settle, row["model_settle_s"],
+                       settings.settle_tol_s, "s")
+        )  # fmt: skip
+        analytic = row["critical_delay_ms_analytic"]
+        name = f"{r}: diverges at the critical delay"
+        if analytic is None or analytic > settings.max_delay_ms:
+            out.append(Check.equal(name, row["critical_delay_ms"], None, "ms"))
+        else:
+            out.append(
+                Check.near(name, row["critical_delay_ms"], analytic, settings.delay_step_ms, "ms")
+            )
+    return out
 
 
 def _arm_joint(session: Session, settings: SweepSettings) -> ArmJoint | None:

@@ -62,13 +62,14 @@ def add_target_options(p: argparse.ArgumentParser) -> None:
         "--band-rad",
         type=float,
         default=DEFAULT_BAND_RAD,
-        help="safety envelope: a run is stopped before its error leaves ±this about the reference",
+        help="safety envelope: a run is stopped before its error leaves ±this (rad) about the "
+        "reference",
     )
     g.add_argument(
         "--velocity-fraction",
         type=float,
         default=DEFAULT_VELOCITY_FRACTION,
-        help="safety envelope: ... or its speed passes this fraction of the velocity limit",
+        help="safety envelope: ... or its speed passes this fraction (0-1) of the velocity limit",
     )
     g.add_argument(
         "--no-envelope",

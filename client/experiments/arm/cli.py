@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import sys
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import replace
@@ -14,6 +13,7 @@ from typing import Any
 from ... import rerun_args
 from ...arm.design import Tolerances
 from ...arm.viz import ArmTraceSink
+from ..report import exit_status, status, table_stream, write_json
 from ..session import RefusedOnHardware
 from ..target import add_connection_options, format_plan, open_session, plan_header
 from .common import DEFAULT_Q_GOAL, DEFAULT_Q_STAR, ArmSettings, Context
@@ -85,7 +85,9 @@ def common_parser() -> argparse.ArgumentParser:
     """The options every client experiment takes (as `python -m client` defines them)."""
     common = argparse.ArgumentParser(add_help=False)
     add_connection_options(common)
-    common.add_argument("--json", type=Path, help="write the result here")
+    common.add_argument(
+        "--json", type=Path, metavar="PATH", help="write the result as JSON here ('-': stdout)"
+    )
     rerun_args.add_args(common)
     return common
 
@@ -97,10 +99,18 @@ def _floats(text: str) -> tuple[float, ...]:
 def arm_options() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(add_help=False)
     g = p.add_argument_group("arm")
-    g.add_argument("--mode", choices=("effort", "external_effort"), default="effort")
-    g.add_argument("--payload-kg", type=float, default=0.2, help="the payload the client is told")
     g.add_argument(
-        "--plant-payload-kg", type=float, help="the payload the lab sets (default: as told)"
+        "--mode",
+        choices=("effort", "external_effort"),
+        default="effort",
+        help="the joints' mode: effort (the client cancels gravity) or external_effort "
+        "(the firmware does)",
+    )
+    g.add_argument(
+        "--payload-kg", type=float, default=0.2, help="the payload the client is told, kg"
+    )
+    g.add_argument(
+        "--plant-payload-kg", type=float, help="the payload the lab sets, kg (default: as told)"
     )
     g.add_argument("--q-star", type=_floats, default=DEFAULT_Q_STAR, help="hover pose, 6 rad")
     g.add_argument("--q-tol", type=float, default=0.05, help="Bryson position tolerance (rad)")
@@ -114,17 +124,34 @@ def arm_options() -> argparse.ArgumentParser:
 def _add_subcommands(sub: Any, shared: Sequence[argparse.ArgumentParser]) -> None:
     sub.add_parser("hover", parents=shared, help="hold q* against a 1 N·m shoulder step")
     track = sub.add_parser("track", parents=shared, help="follow a quintic joint move")
-    track.add_argument("--q-goal", type=_floats, default=DEFAULT_Q_GOAL)
-    track.add_argument("--move-s", type=float, default=2.0)
+    _move_options(track)
     payload = sub.add_parser("payload", parents=shared, help="payload 0.2 → 0.5 kg mid-run")
-    payload.add_argument("--payload-after-kg", type=float, default=0.5)
+    payload.add_argument(
+        "--payload-after-kg", type=float, default=0.5, help="the plant's payload after, kg"
+    )
     delay = sub.add_parser("delay", parents=shared, help="critical delay per controller")
-    delay.add_argument("--max-delay-ms", type=float, default=60.0)
-    delay.add_argument("--delay-step-ms", type=float, default=10.0)
-    delay.add_argument("--motion", dest="delay_motion", choices=("track", "hover"), default="track")
-    delay.add_argument("--q-goal", type=_floats, default=DEFAULT_Q_GOAL)
-    delay.add_argument("--move-s", type=float, default=2.0)
+    delay.add_argument(
+        "--max-delay-ms", type=float, default=60.0, help="the largest delay tried, ms"
+    )
+    delay.add_argument(
+        "--delay-step-ms", type=float, default=10.0, help="the delay's increment, ms"
+    )
+    delay.add_argument(
+        "--motion",
+        dest="delay_motion",
+        choices=("track", "hover"),
+        default="track",
+        help="track the quintic move, or hold q* against a kick, while the delay rises",
+    )
+    _move_options(delay)
     sub.add_parser("mpc", parents=shared, help="6×12 LQR vs MPC on a move that saturates it")
+
+
+def _move_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--q-goal", type=_floats, default=DEFAULT_Q_GOAL, help="the move's goal pose, 6 rad"
+    )
+    p.add_argument("--move-s", type=float, default=2.0, help="the quintic move's duration, s")
 
 
 DESCRIPTION = "The coupled arm over the socket: hover, track, payload, delay."
@@ -172,13 +199,15 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run one arm experiment as the command line asked; print its table; return the result."""
     experiment = args.arm_experiment
     settings = settings_from(args)
+    out = table_stream(args.json)
     if args.dry_run:
         result = {
             **plan_header(args),
             "experiment": f"arm {experiment}",
             **plan(experiment, settings),
         }
-        print(format_plan(result))
+        print(format_plan(result), file=out)
+        write_json(args.json, result)
         return result
     if experiment not in HARDWARE_CAPABLE and args.target == "hardware":
         raise RefusedOnHardware(f"arm {experiment} {NEEDS_LAB[experiment]}; a real arm has none")
@@ -194,17 +223,15 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         result = await EXPERIMENTS[experiment](ctx)
         progress("")
         table = format_table(result)
-        print(table)
+        print(table, file=out, flush=True)
         sink.log_text(f"arm {experiment}", table)
     finally:
         await session.close()
         written = sink.close()
     if written:
         result["rerun"] = written
-        print(f"traces: {written}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1) + "\n")
+        status(f"traces: {written}")
+    write_json(args.json, result)
     return result
 
 
@@ -218,8 +245,8 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    asyncio.run(run(args))
-    return 0
+    result = asyncio.run(run(args))
+    return exit_status(result["experiment"], result, table_stream(args.json))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,59 @@
+"""Where an experiment's output goes, for `python -m client` and its `arm` experiments.
+
+stdout carries the product: the table, or with `--json -` the JSON alone (the table then goes
+to stderr with the status lines), so `python -m client sweep --json - | jq` reads pure JSON.
+Status lines (`traces: …`, `rerun: …`, progress) and failed checks always go to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TextIO
+
+from .checks import failed, format_failures, format_summary
+
+EXIT_CHECKS_FAILED = 1
+"""The experiment ran to its end and one of its own checks failed."""
+STDOUT = "-"
+
+
+def json_to_stdout(path: Path | str | None) -> bool:
+    return path is not None and str(path) == STDOUT
+
+
+def table_stream(path: Path | str | None) -> TextIO:
+    """Where the table goes: stdout, unless the JSON takes it."""
+    return sys.stderr if json_to_stdout(path) else sys.stdout
+
+
+def write_json(path: Path | str | None, result: Mapping[str, Any]) -> None:
+    if path is None:
+        return
+    text = json.dumps(result, indent=1) + "\n"
+    if json_to_stdout(path):
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        return
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+
+
+def status(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def exit_status(experiment: str, result: Mapping[str, Any], table: TextIO) -> int:
+    """The checks' line under the table, the failed ones in one block on stderr; 0 or 1."""
+    checks = result.get("checks")
+    if not checks:
+        return 0
+    print(format_summary(checks), file=table, flush=True)
+    if not failed(result):
+        return 0
+    sys.stdout.flush()
+    print(format_failures(experiment, checks), file=sys.stderr, flush=True)
+    return EXIT_CHECKS_FAILED
