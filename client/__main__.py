@@ -47,7 +47,9 @@ def parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="experiment", required=True)
 
-    s = sub.add_parser("sweep", parents=[common], help="the Q/R sweep table")
+    s = sub.add_parser(
+        "sweep", parents=[common], help="the Q/R sweep table", description="the Q/R sweep table"
+    )
     s.add_argument("--R", type=float, nargs="+", default=list(sweep.LESSON_R))
     s.add_argument("--q-tol", type=float, default=LESSON_TOLERANCES[0])
     s.add_argument("--v-tol", type=float, default=LESSON_TOLERANCES[1])
@@ -89,13 +91,21 @@ def parser() -> argparse.ArgumentParser:
     )
 
     a = sub.add_parser(
-        "augmented", parents=[common], help="naive Bryson vs delay-augmented LQR at a delay"
+        "augmented",
+        parents=[common],
+        help="naive Bryson vs delay-augmented LQR at a delay",
+        description="naive Bryson vs delay-augmented LQR at a delay",
     )
     a.add_argument("--delay-ms", type=float, default=80.0, help="uplink delay (whole ticks)")
     _tolerances(a)
     a.add_argument("--step", type=float, default=0.05, help="position step from rest, rad")
 
-    lat = sub.add_parser("latency", parents=[common], help="RTT histogram, loss, implications")
+    lat = sub.add_parser(
+        "latency",
+        parents=[common],
+        help="RTT histogram, loss, implications",
+        description="RTT histogram, loss, implications",
+    )
     lat.add_argument("--seconds", type=float, default=10.0, help="probe duration, s")
     lat.add_argument(
         "--resolution-ms",
@@ -104,10 +114,20 @@ def parser() -> argparse.ArgumentParser:
         help="virtual clock: the time step replies are timed with",
     )
 
-    b = sub.add_parser("bryson", parents=[common], help="Bryson's rule, the design, checkpoints")
+    b = sub.add_parser(
+        "bryson",
+        parents=[common],
+        help="Bryson's rule, the design, checkpoints",
+        description="Bryson's rule, the design, checkpoints",
+    )
     _tolerances(b)
     b.add_argument("--step", type=float, default=0.05, help="position step from rest, rad")
-    m = sub.add_parser("mpc", parents=[common], help="clipped LQR vs constrained MPC, delays")
+    m = sub.add_parser(
+        "mpc",
+        parents=[common],
+        help="clipped LQR vs constrained MPC, delays",
+        description="clipped LQR vs constrained MPC, delays",
+    )
     m.add_argument("--u-max", type=float, default=8.0, help="actuator effort limit, rad/s²")
     m.add_argument("--horizon", type=int, default=40, help="MPC horizon N, host ticks")
     m.add_argument(

@@ -57,9 +57,10 @@ LESSON = LessonFigures()
 SAME_K_REL = 1e-9
 """Checkpoint 02's "K unchanged": exact in exact arithmetic; the two DARE solves differ by
 rounding only (measured: 4e-16 of max |K|)."""
-SETTLE_TOL_S = 0.015
-"""The lesson prints settling to two decimals, the 10 ms tick: half a tick of rounding, plus one
-tick either way that a realtime host loop can land on."""
+SETTLE_TOL_S = {"virtual": 0.005, "realtime": 0.035}
+"""The lesson prints settling to two decimals, the 10 ms tick: half a tick of rounding, which
+lockstep reproduces exactly; in realtime a burst of late ticks on a shared host moves one step
+by a tick or two (0.54 s measured under load), so three ticks plus the rounding."""
 
 
 @dataclass(frozen=True)
@@ -144,7 +145,7 @@ async def run_bryson(
                 "settling over the socket as the lesson's",
                 settle,
                 LESSON.settle_s,
-                SETTLE_TOL_S,
+                SETTLE_TOL_S["virtual" if session.virtual else "realtime"],
                 "s",
             ),
             Check.near(

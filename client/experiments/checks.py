@@ -17,6 +17,9 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 Measured = float | int | bool | str | None
+EDGE = 1e-9
+"""Relative slack at a tolerance's edge: figures quantised to host ticks (0.54 − 0.52 s) land on
+it up to rounding, and a value exactly at the tolerance passes."""
 
 
 @dataclass(frozen=True)
@@ -34,17 +37,29 @@ class Check:
         cls, name: str, measured: float | None, target: float, tol: float, unit: str = ""
     ) -> Check:
         """|measured − target| <= tol (None or a non-finite measurement fails)."""
-        ok = measured is not None and math.isfinite(measured) and abs(measured - target) <= tol
+        ok = (
+            measured is not None
+            and math.isfinite(measured)
+            and abs(measured - target) <= tol + EDGE * max(1.0, abs(target))
+        )
         return cls(name, f"{_num(target)} ± {_num(tol)}{_u(unit)}", measured, ok, unit)
 
     @classmethod
     def at_most(cls, name: str, measured: float | None, limit: float, unit: str = "") -> Check:
-        ok = measured is not None and math.isfinite(measured) and measured <= limit
+        ok = (
+            measured is not None
+            and math.isfinite(measured)
+            and measured <= limit + EDGE * max(1.0, abs(limit))
+        )
         return cls(name, f"<= {_num(limit)}{_u(unit)}", measured, ok, unit)
 
     @classmethod
     def at_least(cls, name: str, measured: float | None, limit: float, unit: str = "") -> Check:
-        ok = measured is not None and math.isfinite(measured) and measured >= limit
+        ok = (
+            measured is not None
+            and math.isfinite(measured)
+            and measured >= limit - EDGE * max(1.0, abs(limit))
+        )
         return cls(name, f">= {_num(limit)}{_u(unit)}", measured, ok, unit)
 
     @classmethod

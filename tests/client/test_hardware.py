@@ -181,12 +181,17 @@ STARVED_STALE_TICKS = 50
 of this sweep see 0–20): its realtime figures say more about the machine than the loop."""
 
 
-async def realtime(*argv: str) -> None:
-    """Run the CLI realtime; a host too loaded to keep the loop's period skips, saying so."""
+async def realtime(*argv: str) -> int:
+    """Run the CLI realtime; a host too loaded to keep the loop's period skips, saying so.
+
+    Its exit status is returned, not asserted: a starved host can fail the sweep's own checks
+    (exit 1), and `assert_lesson` skips such a run before its status is held against it."""
     try:
-        assert await cli(*argv) == 0
+        code = await cli(*argv)
     except ConnectionLost as exc:  # the controller's output stalled for 0.5 s: starvation
         pytest.skip(f"host starved, realtime figures not valid: {exc}")
+    assert code in (0, 1)
+    return code
 
 
 def skip_if_starved(result: dict[str, Any]) -> None:
@@ -212,7 +217,7 @@ def assert_lesson(result: dict[str, Any]) -> None:
 async def test_sweep_on_hardware_with_the_delay_in_the_host(tmp_path: Path) -> None:
     out = tmp_path / "sweep.json"
     async with lab_less("double-integrator") as ip, sentinel() as (port, seen):
-        await realtime("sweep", *hardware(ip, port), "--json", str(out))
+        code = await realtime("sweep", *hardware(ip, port), "--json", str(out))
     assert seen == []
     result = json.loads(out.read_text())
     assert (result["target"], result["delay_at"], result["clock"]) == (
@@ -221,6 +226,7 @@ async def test_sweep_on_hardware_with_the_delay_in_the_host(tmp_path: Path) -> N
         "realtime",
     )
     assert_lesson(result)
+    assert code == 0, [c for c in result["checks"] if not c["passed"]]
 
 
 @pytest.mark.slow
@@ -229,10 +235,11 @@ async def test_sweep_realtime_with_the_delay_in_the_link(tmp_path: Path) -> None
     lab_port = free_port()
     async with emulator_process("--plant", "double-integrator", "--lab-port", str(lab_port)) as ip:
         argv = ["sweep", "--host", ip, "--lab-port", str(lab_port), "--delay-at", "link"]
-        await realtime(*argv, "--no-progress", "--json", str(out))
+        code = await realtime(*argv, "--no-progress", "--json", str(out))
     result = json.loads(out.read_text())
     assert (result["target"], result["delay_at"]) == ("emulator", "link")
     assert_lesson(result)
+    assert code == 0, [c for c in result["checks"] if not c["passed"]]
 
 
 @pytest.mark.slow

@@ -64,7 +64,7 @@ async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # ty
     async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
         host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
         # The CLI owns its event loop; run it in a thread so this loop keeps serving the daemon.
-        await asyncio.to_thread(
+        code = await asyncio.to_thread(
             client_main,
             [
                 "mpc",
@@ -82,6 +82,7 @@ async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # ty
             ],
         )
     result = json.loads(out.read_text())
+    assert code == 0 and all(c["passed"] for c in result["checks"]), result["checks"]
     assert result["u_max"] == 8.0
     for r in result["rows"] + result["large_step"]["rows"]:
         assert set(r) == ROW_KEYS
@@ -101,6 +102,16 @@ async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # ty
     assert mpc["violations"] == 0 and mpc["peak_u"] <= 8.0
     assert mpc["at_bound"] == clipped["at_bound"] == 5
     assert mpc["settle_s"] == pytest.approx(0.26) and clipped["settle_s"] == pytest.approx(0.26)
+    # With the bound in the problem MPC may take a cost no LQR could use against this actuator:
+    # the fast cost's plan is the time-optimal bang-bang (2·sqrt(0.05/8) = 0.16 s), faster than
+    # the clipped aggressive LQR, with no overshoot; the same cost as a clipped LQR gain asks
+    # 118 rad/s², overshoots 7 mrad and settles no sooner than the aggressive one.
+    fast, fast_lqr = rows["mpc fast", 0], rows["lqr fast", 0]
+    assert fast["violations"] == 0 and fast["peak_u"] <= 8.0
+    assert fast["settle_s"] == pytest.approx(0.16)
+    assert fast["settle_s"] < clipped["settle_s"] - 0.05
+    assert round(fast_lqr["peak_u"]) == 118 and fast_lqr["violations"] == fast_lqr["at_bound"]
+    assert fast_lqr["settle_s"] >= clipped["settle_s"]
     # A step whose braking reaches the bound: the clipped loop overshoots, MPC brakes in time.
     big = {r["controller"]: r for r in result["large_step"]["rows"]}
     assert big["mpc"]["violations"] == 0 and big["mpc"]["peak_u"] <= 8.0
@@ -121,6 +132,8 @@ async def test_mpc_experiment_in_virtual_time(emulator, tmp_path) -> None:  # ty
         if o["predicted_rad"] is not None:  # MPC: no overshoot beyond what it predicted
             assert o["overshoot_rad"] <= o["predicted_rad"] + 1e-6
     assert over["mpc", 0.0, 0.5]["overshoot_rad"] < 0.02
+    assert over["mpc fast", 0.0, 0.05]["overshoot_rad"] < 1e-6
+    assert over["lqr fast", 0.0, 0.05]["overshoot_rad"] > 5e-3
     assert over["lqr aggressive", 0.0, 0.5]["overshoot_rad"] > 0.1
 
     sweep = result["horizon_sweep"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
@@ -123,3 +125,31 @@ def test_asymmetric_bounds_hold() -> None:
     assert np.abs(x).max() < 1e-3
     with pytest.raises(ValueError, match="above"):
         Mpc(A, B, Q, R, 10, u_max=1.0, u_min=2.0)
+
+
+def _step(law: Callable[[np.ndarray], float], steps: int = 300) -> tuple[float, float]:
+    """(1 % settling time, overshoot) of the 0.05 rad step on the model, the actuator at ±8."""
+    x, q = np.array([-0.05, 0.0]), []
+    for _ in range(steps):
+        x = A @ x + (B * float(np.clip(law(x), -8.0, 8.0))).ravel()
+        q.append(x[0])
+    err = np.abs(np.asarray(q))
+    outside = np.nonzero(err >= 0.01 * 0.05)[0]
+    return (outside[-1] + 2) * DT if len(outside) else DT, max(0.0, max(q))
+
+
+def test_a_nearly_free_command_makes_the_plan_time_optimal() -> None:
+    """The fast cost (Q = diag(400, 1/4), R = 1/65536): the bound in the problem does the limiting,
+    and the plan is the bang-bang whose settling time is the minimum, 2·sqrt(0.05/8) = 0.158 s,
+    with no overshoot; the same cost as a clipped LQR gain overshoots and is slower. With the
+    lesson's velocity weight (Q22 = 1) no command weight beats 0.26 s: the cost's own slide
+    q̇ = −20 q is the limit."""
+    Qf, Rf = np.diag([400.0, 0.25]), np.array([[1 / 65536]])
+    mpc = Mpc(A, B, Qf, Rf, 40, u_max=8.0)
+    settle, over = _step(lambda x: float(mpc.solve(x).first_move[0]))
+    assert settle == pytest.approx(0.16) and over < 1e-9
+    Kf = dlqr(A, B, Qf, Rf)[0]
+    clipped_settle, clipped_over = _step(lambda x: float(-(Kf @ x)[0]))
+    assert clipped_settle > settle + 0.05 and clipped_over > 5e-3
+    slow = Mpc(A, B, Q, np.array([[1e-8]]), 40, u_max=8.0)
+    assert _step(lambda x: float(slow.solve(x).first_move[0]))[0] >= 0.26

@@ -21,6 +21,7 @@ from ...arm.metrics import SATURATION
 from ...arm.model import N as NJ
 from ...arm.mpc import VELOCITY_MARGIN, StateMpc, hover_mpc
 from ...arm.trajectory import Hold
+from ..checks import Check, as_dicts
 from ._tables import error_table, host_loop_lines, title
 from .common import Context
 
@@ -99,7 +100,21 @@ async def run_arm_mpc(ctx: Context) -> dict[str, Any]:
         "velocity_max": model.velocity_max[:NJ].tolist(),
         "velocity_margin": VELOCITY_MARGIN,
         "rows": rows,
+        "checks": as_dicts(checks(rows)),
     }
+
+
+def checks(rows: list[dict[str, Any]]) -> list[Check]:
+    """MPC's claims on the coupled arm: within every effort and velocity limit (the controller
+    raised no error), and settled within the run. The clipped LQR's overspeed is the experiment's
+    point, shown in its row, not a failure."""
+    mpc = next(r for r in rows if r["controller"] == "mpc")
+    return [
+        Check.at_most("mpc: peak effort / effort_max", mpc["peak_effort_ratio"], 1.0 + 1e-6),
+        Check.equal("mpc: the controller's error state", mpc["limits"]["error_state"], "none"),
+        Check.equal("mpc: joints over velocity_max", len(mpc["limits"]["velocity_over"]), 0),
+        Check.settles("mpc: settles within the run", mpc["settle_s"], RUN_S),
+    ]
 
 
 def format_mpc(result: dict[str, Any]) -> str:
