@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from . import augmented, bryson, sweep
+from . import augmented, bryson, mpc, sweep
 from .lesson import bryson_design
 
 
@@ -69,6 +69,21 @@ def plan(args: argparse.Namespace) -> dict[str, Any]:
                 {"name": name, **_run(sa.step, sa.step_seconds, sa.rate_hz)}
                 for name in augmented.RUNS
             ],
+        }
+    if args.experiment == "mpc":
+        sm = mpc.MpcSettings(
+            u_max=args.u_max, horizon=args.horizon, delays_ms=tuple(args.delay_ms),
+            v_max=args.v_max, step=args.step, rate_hz=args.rate_hz,
+        )  # fmt: skip
+        return {
+            "experiment": "mpc",
+            **start,
+            "u_max": sm.u_max,
+            "horizon": sm.horizon,
+            "runs": sm.runs,
+            "delays_ms": list(sm.delays_ms),
+            "step": _run(sm.step, sm.step_seconds, sm.rate_hz),
+            "large_step_rad": sm.large_step,
         }
     if args.experiment == "latency":
         return {

@@ -151,3 +151,10 @@ def test_every_option_has_help_with_its_unit_and_default() -> None:
             assert UNIT.search(a.help), flag
         if a.default not in (None, False):
             assert "default" in a.help, flag
+
+
+def test_mpc_dry_run_prints_its_plan(capsys: pytest.CaptureFixture[str]) -> None:
+    """`mpc --dry-run` has a plan of its own (it used to fall through to bryson's and crash)."""
+    assert client_main.main(["mpc", "--dry-run", "--json", "-"]) == 0
+    plan = json.loads(capsys.readouterr().out)
+    assert plan["experiment"] == "mpc" and plan["runs"] == 13 and plan["u_max"] == 8.0
