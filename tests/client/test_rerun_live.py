@@ -83,11 +83,11 @@ async def test_served_history_reaches_a_viewer_started_after_the_run(
     async with emulator(*VIRTUAL) as daemon:
         cli = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "client", "bryson", *target(daemon), "--serve", "--url", url,
-            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+            stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
         )  # fmt: skip
-        assert cli.stdout is not None
-        try:
-            while not (line := await asyncio.wait_for(cli.stdout.readline(), 60)).startswith(
+        assert cli.stderr is not None
+        try:  # status lines ("rerun: serving ...", "traces: ...") go to stderr, the table to stdout
+            while not (line := await asyncio.wait_for(cli.stderr.readline(), 60)).startswith(
                 b"traces:"
             ):
                 assert line, "the experiment ended without reporting its traces"
