@@ -287,12 +287,12 @@ async def run_mpc(
 
 
 def checks(result: dict[str, Any], settings: MpcSettings, K_bryson: np.ndarray) -> list[Check]:
-    """What the experiment claims, per row: MPC never commands outside the budget; a loop the
-    linear analysis covers settles (every MPC row; an LQR row that never clipped, when its
-    delayed closed loop has ρ < 1) or, with ρ >= 1, never does; MPC overshoots no more than its
-    own plans predicted; and MPC with the fast cost settles the step sooner than the clipped
-    aggressive LQR. A clipped LQR row has no settling check: once it clips the analysis no
-    longer applies (that is the lesson's point), and its row reports what it did."""
+    """What the experiment claims, per row: MPC never commands outside the budget and settles;
+    the naive gain never settles where its delayed closed loop has ρ >= 1; an LQR row that never
+    clipped settles; MPC overshoots no more than its own plans predicted; and MPC with the fast
+    cost settles the step sooner than the clipped aggressive LQR. Otherwise a clipped LQR row
+    has no settling check: once it clips the analysis no longer applies (that is the lesson's
+    point), and its row reports what it did."""
     A, B = plant(settings.rate_hz)
     within = settings.step_seconds
     out: list[Check] = []
@@ -307,13 +307,13 @@ def checks(result: dict[str, Any], settings: MpcSettings, K_bryson: np.ndarray) 
                 out.append(Check.equal(f"{name}: commands beyond the bound", r["violations"], 0))
                 out.append(Check.settles(f"{name}: settles", r["settle_s"], within))
                 continue
-            if r["violations"]:
-                continue
-            d = settings.ticks(r["delay_ms"]) if r["controller"] == "lqr naive" else 0
-            rho = spectral_radius(delayed_closed_loop(A, B, K_bryson.ravel(), d)) if d else 0.0
-            if rho >= 1:
-                out.append(Check.never_settles(f"{name} (ρ = {rho:.3f})", r["settle_s"]))
-            else:
+            if r["controller"] == "lqr naive":  # the Bryson gain, blind to the delay
+                d = settings.ticks(r["delay_ms"])
+                rho = spectral_radius(delayed_closed_loop(A, B, K_bryson.ravel(), d))
+                if rho >= 1:  # diverges; clipped, its oscillation holds its amplitude
+                    out.append(Check.never_settles(f"{name} (ρ = {rho:.3f})", r["settle_s"]))
+                    continue
+            if not r["violations"]:  # the DARE gain of its own (augmented) model: stable
                 out.append(Check.settles(f"{name}: settles", r["settle_s"], within))
     for o in result["overshoot"]:
         if o["predicted_rad"] is None:

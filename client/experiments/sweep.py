@@ -196,7 +196,7 @@ def checks(rows: list[dict[str, Any]], settings: SweepSettings) -> list[Check]:
         analytic = row["critical_delay_ms_analytic"]
         name = f"{r}: diverges at the critical delay"
         if analytic is None or analytic > settings.max_delay_ms:
-            out.append(Check.equal(name, row["critical_delay_ms"], None, "ms"))
+            out.append(Check.equal(name, row["critical_delay_ms"], None))
         else:
             out.append(
                 Check.near(name, row["critical_delay_ms"], analytic, settings.delay_step_ms, "ms")
