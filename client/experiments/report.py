@@ -8,6 +8,7 @@ Status lines (`traces: …`, `rerun: …`, progress) and failed checks always go
 from __future__ import annotations
 
 import json
+import math
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -29,10 +30,22 @@ def table_stream(path: Path | str | None) -> TextIO:
     return sys.stderr if json_to_stdout(path) else sys.stdout
 
 
+def _strict(value: Any) -> Any:
+    """JSON has no inf or NaN (`jq` and browsers reject Python's `Infinity`): a figure that
+    does not exist, such as the settling time of a step that never settles, is null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
 def write_json(path: Path | str | None, result: Mapping[str, Any]) -> None:
     if path is None:
         return
-    text = json.dumps(result, indent=1) + "\n"
+    text = json.dumps(_strict(result), indent=1, allow_nan=False) + "\n"
     if json_to_stdout(path):
         sys.stdout.write(text)
         sys.stdout.flush()

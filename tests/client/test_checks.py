@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -73,3 +74,16 @@ def test_json_dash_is_stdout(capsys: pytest.CaptureFixture[str], tmp_path) -> No
     assert json.loads(capsys.readouterr().out) == {"a": 1}
     write_json(tmp_path / "sub" / "r.json", {"a": 2})
     assert json.loads((tmp_path / "sub" / "r.json").read_text()) == {"a": 2}
+
+
+def test_the_json_written_is_strict_json(tmp_path: Path) -> None:
+    """A figure that does not exist (a step that never settles: inf) is null, not `Infinity`,
+    which `jq` and browsers reject."""
+    out = tmp_path / "result.json"
+    write_json(out, {"settle_s": math.inf, "rows": [{"peak": math.nan, "K": (1.5, 2.0)}]})
+
+    def refuse(name: str) -> None:
+        raise AssertionError(f"not strict JSON: {name}")
+
+    got = json.loads(out.read_text(), parse_constant=refuse)
+    assert got == {"settle_s": None, "rows": [{"peak": None, "K": [1.5, 2.0]}]}
