@@ -26,6 +26,8 @@ async def test_critical_delays(wxai_lab: WxaiLab) -> None:
     )
     async with wxai_lab() as lab:
         result = await run_delay(Context(lab, settings))
+    failed = [c for c in result["checks"] if not c["passed"]]
+    assert not failed, failed  # the experiment's own checks, as `python -m client arm` exits on
     print(format_table(result))
     rows = {row["controller"]: row for row in result["rows"]}
     lqr, pd, vendor = rows["lqr"], rows["pd"], rows["vendor"]

@@ -32,8 +32,9 @@ async def test_hover_against_a_shoulder_step(emulator: Emulator, tmp_path: Path)
         host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
         argv = ["hover", "--host", host, "--lab-host", lab_host, "--lab-port", str(lab_port)]
         argv += ["--json", str(out), "--save", str(rrd)]
-        await asyncio.to_thread(arm_main, argv)
+        code = await asyncio.to_thread(arm_main, argv)
     result = json.loads(out.read_text())
+    assert code == 0, [c for c in result["checks"] if not c["passed"]]  # its own checks held
     rows = {row["controller"]: row for row in result["rows"]}
     assert set(rows) == {"lqr", "pd", "vendor"}
     assert result["design"]["controllable"]

@@ -20,6 +20,8 @@ async def test_recomputing_restores_the_settling_time(wxai_lab: WxaiLab) -> None
     async with wxai_lab() as lab:
         result = await run_payload(Context(lab, ArmSettings()))
         status = await lab.lab.status(arm=0)
+    failed = [c for c in result["checks"] if not c["passed"]]
+    assert not failed, failed  # the experiment's own checks, as `python -m client arm` exits on
     print(format_table(result))
     assert result["payload_before_kg"] == 0.2 and result["payload_after_kg"] == 0.5
     rows = {row["controller"]: row for row in result["rows"]}

@@ -16,6 +16,8 @@ async def test_tvlqr_tracks_better_than_the_hover_lqr(wxai_lab: WxaiLab) -> None
     settings = ArmSettings(move_s=1.5, track_lead_s=0.3, track_tail_s=0.7)
     async with wxai_lab() as lab:
         result = await run_track(Context(lab, settings))
+    failed = [c for c in result["checks"] if not c["passed"]]
+    assert not failed, failed  # the experiment's own checks, as `python -m client arm` exits on
     print(format_table(result))
     rows = {row["controller"]: row for row in result["rows"]}
     assert list(rows) == ["lqr", "lqr+ff", "tvlqr", "pd+ff", "vendor"]

@@ -23,6 +23,7 @@ from ...arm.model import InputMode
 from ...arm.model import N as NJ
 from ...arm.trajectory import Hold
 from ...control import critical_delay_ticks
+from ..checks import Check, as_dicts
 from ._tables import title
 from .common import DELAY_KICK_S, DELAY_SETTLE_S, DIVERGED_RAD, MOVING_RAD_S, Context, feedback
 
@@ -141,6 +142,7 @@ async def run_delay(ctx: Context) -> dict[str, Any]:
             "only delays its reference"
         ),
         "rows": rows,
+        "checks": as_dicts(checks(rows, s.delay_step_ms)),
     }
 
 
@@ -154,6 +156,29 @@ def frozen_critical_delay_ms(
         if ticks is not None:
             worst = ticks * dt * 1e3 if worst is None else min(worst, ticks * dt * 1e3)
     return worst
+
+
+def checks(rows: list[dict[str, Any]], step_ms: float) -> list[Check]:
+    """At hover the measured critical delay is the analytic one or one delay step more (the
+    plant's dry friction and damping eat the first unstable tick's slow growth), never less; a
+    loop closed in the drives (vendor: no analytic figure) has none within the delays tried."""
+    out: list[Check] = []
+    for row in rows:
+        c, measured, analytic = (
+            row["controller"],
+            row["critical_delay_ms"],
+            row["critical_delay_ms_analytic"],
+        )
+        if analytic is None:
+            out.append(
+                Check.equal(
+                    f"{c}: critical delay within {row['max_tried_ms']:g} ms", measured, None, "ms"
+                )
+            )
+        elif row["motion"] == "hover" and analytic <= row["max_tried_ms"]:
+            name = f"{c}: critical delay (analytic {analytic:g} ms, or one step more)"
+            out.append(Check.near(name, measured, analytic + step_ms / 2, step_ms / 2, "ms"))
+    return out
 
 
 def format_delay(result: dict[str, Any]) -> str:

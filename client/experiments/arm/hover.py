@@ -13,6 +13,7 @@ from ...arm.design import Design
 from ...arm.model import InputMode
 from ...arm.model import N as NJ
 from ...arm.trajectory import Hold
+from ..checks import Check, as_dicts
 from ._tables import error_table, host_loop_lines, mrad, title
 from .common import HOVER_DISTURBANCE, ArmSettings, Context, feedback
 
@@ -97,7 +98,29 @@ async def run_hover(ctx: Context) -> dict[str, Any]:
         },
         "design": design.as_dict(),
         "rows": rows,
+        "checks": as_dicts(checks(rows)),
     }
+
+
+def checks(rows: list[dict[str, Any]]) -> list[Check]:
+    """Each loop holds the pose against the push within the joints' limits and settles within
+    a second; the LQR, which knows the coupling, deviates at the pushed joint no more than PD."""
+    out: list[Check] = []
+    for row in rows:
+        c = row["controller"]
+        out.append(Check.equal(f"{c}: within the joints' limits", row["limit_hit"], False))
+        out.append(Check.settles(f"{c}: settles after the push", row["settle_s"], 1.0))
+    by = {row["controller"]: row for row in rows}
+    if "lqr" in by and "pd" in by:
+        j = int(np.argmax(by["lqr"]["peak_deviation_rad"]))
+        out.append(
+            Check.at_most(
+                f"lqr: peak deviation at joint {j} / pd's",
+                by["lqr"]["peak_deviation_rad"][j] / max(by["pd"]["peak_deviation_rad"][j], 1e-12),
+                1.0,
+            )
+        )
+    return out
 
 
 def format_hover(result: dict[str, Any]) -> str:

@@ -11,6 +11,7 @@ import numpy as np
 from ...arm.controllers import VendorPosition, constant, switch_at
 from ...arm.model import InputMode
 from ...arm.trajectory import Hold
+from ..checks import Check, as_dicts
 from ._tables import error_table, host_loop_lines, mrad, settle_text, title
 from .common import Context, feedback
 
@@ -105,7 +106,25 @@ async def run_payload(ctx: Context) -> dict[str, Any]:
         "stale_design": stale.as_dict(),
         "recomputed_design": fresh.as_dict(),
         "rows": rows,
+        "checks": as_dicts(checks(rows)),
     }
+
+
+def checks(rows: list[dict[str, Any]]) -> list[Check]:
+    """No controller error, and every loop settles both before and after the payload change
+    (the stale design settles too, only with the sag its old τ* leaves)."""
+    out: list[Check] = []
+    for row in rows:
+        c = row["controller"]
+        out.append(
+            Check.equal(f"{c}: the controller's error state", row["limits"]["error_state"], "none")
+        )
+        for when, key in (("before", "settle_pre_s"), ("after", "settle_post_s")):
+            settle = row[key]
+            out.append(
+                Check(f"{c}: settles {when} the change", "settles", settle, settle is not None, "s")
+            )
+    return out
 
 
 def format_payload(result: dict[str, Any]) -> str:

@@ -11,6 +11,7 @@ import numpy as np
 from ...arm.controllers import VendorPosition, constant, trajectory_feedforward
 from ...arm.design import tvlqr_schedule
 from ...arm.model import InputMode
+from ..checks import Check, as_dicts
 from ._tables import error_table, host_loop_lines, title
 from .common import Context, feedback
 
@@ -63,7 +64,27 @@ async def run_track(ctx: Context) -> dict[str, Any]:
             "frozen_critical_delay_ms": schedule.frozen_critical_delay_ms(),
         },
         "rows": rows,
+        "checks": as_dicts(checks(rows)),
     }
+
+
+def checks(rows: list[dict[str, Any]]) -> list[Check]:
+    """Every loop follows the move within the joints' limits; the time-varying LQR, linearised
+    along the move, tracks it with less than half the hover LQR's RMS error."""
+    out = [
+        Check.equal(f"{row['controller']}: within the joints' limits", row["limit_hit"], False)
+        for row in rows
+    ]
+    by = {row["controller"]: row for row in rows}
+    if "tvlqr" in by and "lqr" in by:
+        out.append(
+            Check.at_most(
+                "tvlqr RMS error / hover lqr's",
+                by["tvlqr"]["rms_all_rad"] / max(by["lqr"]["rms_all_rad"], 1e-12),
+                0.5,
+            )
+        )
+    return out
 
 
 def format_track(result: dict[str, Any]) -> str:
