@@ -23,13 +23,10 @@ from .experiments.joint_model import ARM_JOINT_STEP, DEFAULT_START_POSE
 from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
 from .experiments.report import status, table_stream, write_json
-from .experiments.session import Session, SessionError, Unreachable
+from .experiments.session import Session
 from .experiments.target import add_connection_options, format_plan, open_session, plan_header
 from .settings import EXIT_USAGE, ConfigError, Parser, declare
 from .traces import TraceSink
-
-EXIT_UNREACHABLE = 3
-"""The controller (or the emulator's lab) did not answer."""
 
 Runner = Callable[[Session, Callable[..., None], Progress], Awaitable[dict[str, Any]]]
 
@@ -298,14 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:  # a refused value: one line, before any connection
         print(f"{p.prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    try:
-        return _main(p, args)
-    except Unreachable as exc:  # nothing answered: one line, a status CI can gate on
-        print(f"{p.prog}: error: {exc}", file=sys.stderr)
-        return EXIT_UNREACHABLE
-    except SessionError as exc:  # a target that cannot do what was asked: one line
-        print(f"{p.prog}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    return report.one_line_errors(p.prog, lambda: _main(p, args))
 
 
 def _main(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:

@@ -10,14 +10,19 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
+from ..driver import ConnectionLost
+from ..settings import EXIT_USAGE
 from .checks import failed, format_failures, format_summary
+from .session import SessionError, Unreachable
 
 EXIT_CHECKS_FAILED = 1
 """The experiment ran to its end and one of its own checks failed."""
+EXIT_UNREACHABLE = 3
+"""The controller (or the emulator's lab) did not answer, or stopped answering."""
 STDOUT = "-"
 
 
@@ -70,3 +75,23 @@ def exit_status(experiment: str, result: Mapping[str, Any], table: TextIO) -> in
     sys.stdout.flush()
     print(format_failures(experiment, checks), file=sys.stderr, flush=True)
     return EXIT_CHECKS_FAILED
+
+
+def one_line_errors(prog: str, call: Callable[[], int]) -> int:
+    """Run an experiment's command; what ends it early is one line on stderr and its status.
+
+    Never a traceback for what a person can act on: nothing answered or the controller stopped
+    answering mid-run (3: the session had already held and idled what it could), or a target
+    that cannot do what was asked (2).
+    """
+    try:
+        return call()
+    except Unreachable as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_UNREACHABLE
+    except ConnectionLost as exc:
+        print(f"{prog}: error: the controller stopped answering: {exc}", file=sys.stderr)
+        return EXIT_UNREACHABLE
+    except SessionError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE

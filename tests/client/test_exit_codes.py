@@ -14,6 +14,8 @@ from typing import Any
 import pytest
 
 import client.__main__ as client_main
+from client.driver import ConnectionLost
+from client.experiments import report
 from hostio.ports import free_port
 
 
@@ -29,10 +31,28 @@ def test_nothing_answering_is_exit_3_with_one_line(
     argv: list[str], capsys: pytest.CaptureFixture[str]
 ) -> None:
     argv = [a.format(port=free_port()) for a in argv]
-    assert client_main.main(argv) == client_main.EXIT_UNREACHABLE == 3
+    assert client_main.main(argv) == report.EXIT_UNREACHABLE == 3
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "Traceback" not in err, err
     assert err.startswith("python -m client: error: "), err
+
+
+def test_a_controller_that_stops_answering_mid_run_is_exit_3_with_one_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The host loop raises ConnectionLost when the outputs stall (a killed emulator, a pulled
+    cable, a starved host): the session has held and idled what it could; the command says so
+    in one line, not a traceback."""
+
+    def run() -> int:
+        raise ConnectionLost("no output from 127.0.0.9 for 51 host ticks (from tick 415)")
+
+    assert report.one_line_errors("inerve-client", run) == 3
+    err = capsys.readouterr().err
+    assert err == (
+        "inerve-client: error: the controller stopped answering: "
+        "no output from 127.0.0.9 for 51 host ticks (from tick 415)\n"
+    )
 
 
 # --- exit 1: the experiment ran, and one of its own checks failed ----------------------------

@@ -13,7 +13,7 @@ from typing import Any
 from ... import rerun_args
 from ...arm.design import Tolerances
 from ...arm.viz import ArmTraceSink
-from ..report import exit_status, status, table_stream, write_json
+from ..report import exit_status, one_line_errors, status, table_stream, write_json
 from ..session import RefusedOnHardware
 from ..target import add_connection_options, format_plan, open_session, plan_header
 from .common import DEFAULT_Q_GOAL, DEFAULT_Q_STAR, ArmSettings, Context
@@ -244,9 +244,14 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    result = asyncio.run(run(args))
-    return exit_status(result["experiment"], result, table_stream(args.json))
+    p = parser()
+    args = p.parse_args(argv)
+
+    def experiment() -> int:
+        result = asyncio.run(run(args))
+        return exit_status(result["experiment"], result, table_stream(args.json))
+
+    return one_line_errors(p.prog, experiment)
 
 
 if __name__ == "__main__":
