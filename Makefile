@@ -19,7 +19,8 @@ VENV ?= $(if $(filter python3,$(PYTHON)),.venv,.venv-py$(PYTHON_VERSION))
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo demo-arm test test-fast lint bench soak fuzz clean driver-venvs
+.PHONY: demo demo-arm test test-fast lint bench soak fuzz clean driver-venvs lerobot-venv \
+	lerobot-venv-try
 
 # The vendor driver of older firmware lines, one environment each (a Python environment holds
 # one trossen_arm), for the interop battery against --firmware-version 1.9 / 1.10. x86_64 only.
@@ -35,6 +36,50 @@ $(VENV)-driver-%/.installed:
 
 driver-venvs: $(DRIVER_VENVS)
 
+# LeRobot with the vendor's plugin (lerobot_trossen: widowxai_* / bi_widowxai_* robots and
+# teleoperators), for tests/lerobot. The plugin wants Python 3.12 and is not on PyPI: its two
+# packages are installed from its published source at a pinned commit (LEROBOT_TROSSEN_GIT may
+# name any clone of it, a local one included). LEROBOT_VERSION is the release the plugin's own
+# lock file was made with. lerobot pulls torch: a few GB, a few minutes.
+LEROBOT_VERSION ?= 0.5.1
+LEROBOT_TROSSEN_GIT ?= https://github.com/TrossenRobotics/lerobot_trossen
+LEROBOT_TROSSEN_COMMIT ?= ca54910f09d3bb24bc1901fe8104e7fdaa674683
+LEROBOT_PYTHON ?= python3.12
+LEROBOT_VENV := .venv-lerobot
+# Why the environment could not be built, one line, read by tests/lerobot for its skip reason.
+LEROBOT_UNAVAILABLE := $(LEROBOT_VENV).unavailable
+LEROBOT_PYTHON_EXE := $(shell p='$(LEROBOT_PYTHON)'; "$$p" -c 'import sys; print(sys.executable)' \
+	2>/dev/null || ls -d "$$(pyenv root 2>/dev/null)"/versions/*/bin/"$$p" 2>/dev/null \
+	| sort -V | tail -n 1)
+
+$(LEROBOT_VENV)/.installed:
+	@rm -f $(LEROBOT_UNAVAILABLE)
+	@fail() { echo "LeRobot environment not built: $$1" | tee $(LEROBOT_UNAVAILABLE) >&2; exit 1; }; \
+	[ "$(ARCH)" = x86_64 ] || fail "trossen-arm is published for x86_64 only ($(ARCH) here)"; \
+	[ -n "$(LEROBOT_PYTHON_EXE)" ] || fail "no $(LEROBOT_PYTHON) (the plugin wants Python 3.12; set LEROBOT_PYTHON)"; \
+	rm -rf $(LEROBOT_VENV).src; \
+	git clone --quiet --no-checkout '$(LEROBOT_TROSSEN_GIT)' $(LEROBOT_VENV).src 2>/dev/null \
+		|| fail "plugin source $(LEROBOT_TROSSEN_GIT) unreachable (set LEROBOT_TROSSEN_GIT to a clone)"; \
+	git -C $(LEROBOT_VENV).src checkout --quiet $(LEROBOT_TROSSEN_COMMIT) \
+		|| fail "plugin commit $(LEROBOT_TROSSEN_COMMIT) not in $(LEROBOT_TROSSEN_GIT)"; \
+	rm -rf $(LEROBOT_VENV); \
+	$(LEROBOT_PYTHON_EXE) -m venv $(LEROBOT_VENV) || fail "$(LEROBOT_PYTHON_EXE) -m venv failed"; \
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet 'lerobot==$(LEROBOT_VERSION)' \
+		'trossen-arm==1.11.0' || fail "pip install lerobot==$(LEROBOT_VERSION) failed"; \
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet \
+		$(LEROBOT_VENV).src/packages/lerobot_robot_trossen \
+		$(LEROBOT_VENV).src/packages/lerobot_teleoperator_trossen \
+		|| fail "pip install of the plugin's packages failed"; \
+	rm -rf $(LEROBOT_VENV).src
+	touch $@
+
+lerobot-venv: $(LEROBOT_VENV)/.installed
+
+# `make test` attempts the environment; where it cannot be built (no Python 3.12, GitHub out
+# of reach) the reason is in $(LEROBOT_UNAVAILABLE) and tests/lerobot skip with it.
+lerobot-venv-try:
+	@$(MAKE) --no-print-directory $(LEROBOT_VENV)/.installed || true
+
 $(STAMP): pyproject.toml
 	$(PYTHON_EXE) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
@@ -47,7 +92,7 @@ demo: $(STAMP)
 demo-arm: $(STAMP)
 	$(PY) -m client.arm.demo
 
-test: $(STAMP) $(DRIVER_VENVS)
+test: $(STAMP) $(DRIVER_VENVS) lerobot-venv-try
 	$(PY) -m pytest
 
 # The subset CI runs on each Python but the one it runs everything on: the codecs, the
@@ -73,7 +118,7 @@ fuzz: $(STAMP)
 	$(PY) -m soak --only fuzz engine
 
 clean:
-	rm -rf $(VENV) $(VENV)-driver-* bench/.venv-sim .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(VENV)-driver-* $(LEROBOT_VENV) $(LEROBOT_VENV).* bench/.venv-sim .pytest_cache .mypy_cache .ruff_cache
 
 # --- docker: images, compose stack and tests; see docker/README.md -------------------------
 # BASE_IMAGE (environment or `make ... BASE_IMAGE=tag`) is the images' base; unset, the
