@@ -1,0 +1,79 @@
+"""Fixtures of the LeRobot suite: the LeRobot environment (or the reason it is missing) and
+emulator daemons with several arms, stopped at teardown.
+
+The daemons are started by the interop suite's harness (tests/interop/interop_harness.py),
+which this directory shares: its directory is put on the import path here, as pytest does for
+the interop tests themselves.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "interop"))
+
+from interop_harness import REPO, Emulator, launch, next_address, shutdown
+from lerobot_harness import LeRobot
+
+VENV = Path(os.environ.get("INERVE_LEROBOT_VENV", REPO / ".venv-lerobot"))
+"""Where `make lerobot-venv` builds LeRobot and the plugin; INERVE_LEROBOT_VENV names another."""
+
+
+def _missing() -> str | None:
+    """Why the LeRobot environment cannot be used, or None. The Makefile leaves the reason
+    it could not build it beside it (`.venv-lerobot.unavailable`)."""
+    if (VENV / ".installed").is_file() and (VENV / "bin" / "lerobot-record").is_file():
+        return None
+    note = VENV.with_name(VENV.name + ".unavailable")
+    if note.is_file() and (reason := note.read_text().strip()):
+        return reason
+    return f"LeRobot environment not built: no {VENV.name} (make lerobot-venv)"
+
+
+@pytest.fixture(scope="session")
+def lerobot_bin() -> Path:
+    reason = _missing()
+    if reason is not None:
+        pytest.skip(reason)
+    return VENV / "bin"
+
+
+@pytest.fixture
+def lerobot(lerobot_bin: Path, tmp_path: Path) -> LeRobot:
+    return LeRobot(lerobot_bin, tmp_path)
+
+
+def start_arms(count: int) -> Emulator:
+    """One daemon serving `count` arms on the default settings (wxai plant, no payload
+    override, realtime clock); lab arm i is the i-th address. If another run takes an
+    address between the probe and the bind, try fresh ones."""
+    for attempt in range(3):
+        extra = [a for _ in range(count - 1) for a in ("--arm-ip", next_address())]
+        try:
+            return launch("--plant", "wxai", *extra)
+        except AssertionError:
+            if attempt == 2:
+                raise
+    raise AssertionError("unreachable")
+
+
+@pytest.fixture
+def arms() -> Iterator[Callable[[int], tuple[Emulator, list[str]]]]:
+    """Factory: `arms(2)` → (daemon, its arm addresses in lab order)."""
+    started: list[Emulator] = []
+
+    def start(count: int) -> tuple[Emulator, list[str]]:
+        emu = start_arms(count)
+        started.append(emu)
+        reply = emu.lab("status")
+        assert reply["ok"], reply
+        return emu, [a["ip"] for a in reply["arms"]]
+
+    yield start
+    for emu in started:
+        shutdown(emu)

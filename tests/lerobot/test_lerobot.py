@@ -1,0 +1,276 @@
+"""LeRobot's own commands, with the vendor's plugin, unmodified, against the emulator.
+
+lerobot-teleoperate, lerobot-record and lerobot-replay run as subprocesses of the LeRobot
+environment (`make lerobot-venv`) against one daemon on loopback, on the default settings
+(wxai plant, realtime clock: LeRobot paces itself by the wall clock). A `Hand` (the lab's
+disturbance op) moves each leader along a known motion once the command has put it in
+gravity compensation; every figure is measured on the lab's ground truth, never on LeRobot's
+own readings, except where the test is about what LeRobot recorded.
+
+Figures measured on the development machine (2 shared vCPUs) are in docs/lerobot.md.
+"""
+
+from __future__ import annotations
+
+import re
+import statistics
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import start_arms
+from interop_harness import shutdown
+from lerobot_harness import (
+    MOTION,
+    GroundTruth,
+    Hand,
+    LeRobot,
+    Stroke,
+    Trace,
+    match,
+    tracking,
+)
+
+pytestmark = [pytest.mark.interop, pytest.mark.lerobot]
+
+TELEOP_S = 6.0
+"""Seconds of teleoperation: three base strokes, two shoulder strokes."""
+RUN_TIMEOUT_S = 120.0
+"""A command's start (importing torch, a few s), both arms' 2 s staging on connect and 4 s
+going to sleep on disconnect, each, around the seconds it runs."""
+
+SWING_RAD = 0.3
+"""The hand swings the base 0.4 rad; less than this and the leader did not really move."""
+HAND_RAD = 0.08
+"""The leader against the hand's reference: the spring's dead band (friction over stiffness,
+about 0.02 rad) plus its lag behind a 0.63 rad/s stroke."""
+LAG_S = 0.25
+"""The follower's delay behind the leader: the plugin's goal time (3 / its 30 Hz loop rate,
+0.1 s) plus a loop period or two; measured about 0.1 s."""
+TRACK_RAD = 0.05
+"""The follower against the leader once the lag is taken out (every arm joint)."""
+RECORD_RAD = 0.02
+"""The dataset's leader positions against the ground truth: a 30 Hz frame stamped at its
+nominal time, read a few ms off it at up to 0.63 rad/s."""
+REPLAY_RAD = 0.05
+"""The replayed follower against the recorded one (same actions, same goal times)."""
+
+
+def _ticks(output: str) -> float:
+    """The median loop rate lerobot-teleoperate printed ("Teleop loop time: ... (58 Hz)")."""
+    rates = [float(hz) for hz in re.findall(r"Teleop loop time: [0-9.]+ms \(([0-9]+) Hz\)", output)]
+    assert rates, f"lerobot-teleoperate printed no loop time:\n{output[-2000:]}"
+    return statistics.median(rates)
+
+
+def _engaged(*hands: Hand) -> tuple[float, float]:
+    """The span every hand was on its leader (engaged after the command connected both arms,
+    released when its disconnect took the leader out of gravity compensation)."""
+    for hand in hands:
+        assert hand.engaged_t is not None, "the hand never engaged: leader never free, or "
+        "follower never staged"
+        assert hand.released_t is not None, "the command never took the leader out of "
+        "external_effort"
+    return max(h.engaged_t or 0.0 for h in hands), min(h.released_t or 0.0 for h in hands)
+
+
+def _check_hand(hand: Hand, leader: Trace) -> float:
+    """The leader went along the hand's motion; the worst deviation."""
+    ref = np.array([hand.reference(t) for t in leader.t])
+    joints = [s.joint for s in hand.strokes]
+    dev = np.abs(leader.q[:, joints] - ref[:, joints])
+    worst = float(dev.max())
+    at, j = np.unravel_index(int(np.argmax(dev)), dev.shape)
+    assert leader.swing(0) >= SWING_RAD, f"the leader's base swung {leader.swing(0):.3f} rad"
+    assert worst <= HAND_RAD, (
+        f"the leader strayed {worst:.3f} rad from the hand's motion (joint {joints[j]}, "
+        f"{leader.t[at] - leader.t[0]:.2f} s in)"
+    )
+    return worst
+
+
+def _check_follow(leader: Trace, follower: Trace, what: str) -> None:
+    assert follower.swing(0) >= SWING_RAD, (
+        f"{what}: the follower's base swung {follower.swing(0):.3f} rad: it did not follow"
+    )
+    fit = tracking(leader, follower)
+    print(
+        f"{what}: lag {fit.lag_s * 1e3:.0f} ms, error {fit.error_rad:.4f} rad after the lag "
+        f"(rms {fit.rms_rad:.4f}), {fit.raw_error_rad:.3f} rad at the same instant"
+    )
+    assert fit.lag_s <= LAG_S, f"{what}: the follower lags {fit.lag_s:.3f} s"
+    assert fit.error_rad <= TRACK_RAD, f"{what}: the follower strays {fit.error_rad:.4f} rad"
+
+
+def _teleop_args(teleop: dict[str, str], robot: dict[str, str], seconds: float) -> list[str]:
+    return [
+        *(f"--teleop.{k}={v}" for k, v in teleop.items()),
+        *(f"--robot.{k}={v}" for k, v in robot.items()),
+        f"--teleop_time_s={seconds:g}",
+        "--display_data=false",
+    ]
+
+
+def test_teleoperate(lerobot: LeRobot, arms) -> None:  # type: ignore[no-untyped-def]
+    """The hand moves the leader; the follower follows within LAG_S and TRACK_RAD."""
+    emu, (leader_ip, follower_ip) = arms(2)
+    hand = Hand(leader=0, followers=(1,))
+    with GroundTruth(emu, [hand]) as truth:
+        out = lerobot.run(
+            "lerobot-teleoperate",
+            _teleop_args(
+                {"type": "widowxai_leader_teleop", "ip_address": leader_ip},
+                {"type": "widowxai_follower_robot", "ip_address": follower_ip},
+                TELEOP_S,
+            ),
+            RUN_TIMEOUT_S,
+            truth.describe_faults,
+        )
+    t0, t1 = _engaged(hand)
+    leader, follower = truth.trace(0, t0, t1), truth.trace(1, t0 + 0.5, t1)
+    worst = _check_hand(hand, leader)
+    print(f"teleoperate: {_ticks(out):.0f} Hz loop, leader within {worst:.3f} rad of the hand")
+    _check_follow(leader, follower, "teleoperate")
+
+
+# --- record, then replay ---------------------------------------------------------------------
+
+EPISODE_S = 4.0
+FPS = 30
+
+
+@dataclass
+class Recording:
+    root: Path
+    repo_id: str
+    episodes: dict[int, dict[str, np.ndarray]]
+    leader: Trace
+    """The leader's ground truth over the whole command."""
+
+
+@pytest.fixture(scope="module")
+def recording(lerobot_bin: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Recording]:
+    """Two 4 s episodes of the hand's teleoperation, recorded by lerobot-record (no cameras,
+    stored under the test's temporary directory, pushed nowhere)."""
+    home = tmp_path_factory.mktemp("lerobot-record")
+    lerobot = LeRobot(lerobot_bin, home)
+    root, repo_id = home / "dataset", "local/inerve_hand"
+    emu = start_arms(2)
+    try:
+        leader_ip, follower_ip = (a["ip"] for a in emu.lab("status")["arms"])
+        hand = Hand(leader=0, followers=(1,))
+        with GroundTruth(emu, [hand]) as truth:
+            lerobot.run(
+                "lerobot-record",
+                [
+                    "--teleop.type=widowxai_leader_teleop",
+                    f"--teleop.ip_address={leader_ip}",
+                    "--robot.type=widowxai_follower_robot",
+                    f"--robot.ip_address={follower_ip}",
+                    f"--dataset.repo_id={repo_id}",
+                    f"--dataset.root={root}",
+                    "--dataset.single_task=follow the lab's hand",
+                    "--dataset.num_episodes=2",
+                    f"--dataset.episode_time_s={EPISODE_S:g}",
+                    "--dataset.reset_time_s=1",
+                    f"--dataset.fps={FPS}",
+                    "--dataset.video=false",
+                    "--dataset.push_to_hub=false",
+                    "--display_data=false",
+                    "--play_sounds=false",
+                ],
+                RUN_TIMEOUT_S,
+                truth.describe_faults,
+            )
+        _engaged(hand)
+        yield Recording(root, repo_id, lerobot.read_dataset(root), truth.trace(0))
+    finally:
+        shutdown(emu)
+
+
+def test_record(recording: Recording) -> None:
+    """The dataset's two episodes hold the leader's true trajectory (as `action`)."""
+    assert sorted(recording.episodes) == [0, 1]
+    starts = []
+    for index, episode in recording.episodes.items():
+        ts, action = episode["timestamp"], episode["action"]
+        assert action.shape[1] == 7
+        assert np.ptp(action[:, 0]) >= SWING_RAD, f"episode {index}: the leader hardly moved"
+        assert len(ts) >= 0.8 * EPISODE_S * FPS, f"episode {index}: {len(ts)} frames"
+        fit = match(recording.leader, ts, action)
+        print(
+            f"record: episode {index}, {len(ts)} frames from t = {fit.start:.2f} s: worst "
+            f"{fit.error_rad:.4f} rad, rms {fit.rms_rad:.4f} rad against the truth "
+            f"(timestamps slip up to {fit.slip_s * 1e3:.0f} ms)"
+        )
+        assert fit.error_rad <= RECORD_RAD, f"episode {index}: {fit.error_rad:.4f} rad off"
+        starts.append(fit.start)
+    assert starts[1] >= starts[0] + EPISODE_S, "the episodes overlap in time"
+
+
+def test_replay(recording: Recording, lerobot: LeRobot, arms) -> None:  # type: ignore[no-untyped-def]
+    """lerobot-replay of episode 0 on a fresh follower retraces the recorded follower."""
+    emu, (follower_ip,) = arms(1)
+    with GroundTruth(emu) as truth:
+        lerobot.run(
+            "lerobot-replay",
+            [
+                "--robot.type=widowxai_follower_robot",
+                f"--robot.ip_address={follower_ip}",
+                f"--dataset.repo_id={recording.repo_id}",
+                f"--dataset.root={recording.root}",
+                "--dataset.episode=0",
+                "--play_sounds=false",
+            ],
+            RUN_TIMEOUT_S,
+            truth.describe_faults,
+        )
+    episode = recording.episodes[0]
+    ts, state = episode["timestamp"], episode["state"]
+    replayed = truth.trace(0)
+    fit = match(replayed, ts, state)
+    print(
+        f"replay: episode 0 from t = {fit.start:.2f} s: worst {fit.error_rad:.4f} rad, "
+        f"rms {fit.rms_rad:.4f} rad against the recorded follower "
+        f"(timestamps slip up to {fit.slip_s * 1e3:.0f} ms)"
+    )
+    swing = np.ptp(replayed.at(fit.start + ts)[:, 0])
+    assert swing >= SWING_RAD, f"the replay swung the base {swing:.3f} rad: it did not move"
+    assert fit.error_rad <= REPLAY_RAD
+
+
+def test_bimanual_teleoperate(lerobot: LeRobot, arms) -> None:  # type: ignore[no-untyped-def]
+    """Four arms in one daemon: the two hands move their leaders in opposite directions (so
+    a swapped pair cannot pass), and each follower follows its own leader."""
+    emu, (left_leader, right_leader, left_follower, right_follower) = arms(4)
+    mirrored = tuple(
+        Stroke(s.joint, -s.amplitude if s.joint == 0 else s.amplitude, s.period_s) for s in MOTION
+    )
+    hands = [Hand(leader=0, followers=(2, 3)), Hand(leader=1, followers=(2, 3), strokes=mirrored)]
+    with GroundTruth(emu, hands) as truth:
+        out = lerobot.run(
+            "lerobot-teleoperate",
+            _teleop_args(
+                {
+                    "type": "bi_widowxai_leader_teleop",
+                    "left_arm_ip_address": left_leader,
+                    "right_arm_ip_address": right_leader,
+                },
+                {
+                    "type": "bi_widowxai_follower_robot",
+                    "left_arm_ip_address": left_follower,
+                    "right_arm_ip_address": right_follower,
+                },
+                TELEOP_S,
+            ),
+            RUN_TIMEOUT_S,
+            truth.describe_faults,
+        )
+    t0, t1 = _engaged(*hands)
+    print(f"bimanual: {_ticks(out):.0f} Hz loop")
+    for side, hand, follower in (("left", hands[0], 2), ("right", hands[1], 3)):
+        leader = truth.trace(hand.leader, t0, t1)
+        _check_hand(hand, leader)
+        _check_follow(leader, truth.trace(follower, t0 + 0.5, t1), f"bimanual {side}")
