@@ -18,6 +18,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import select
+import socket
 import subprocess
 import threading
 from collections.abc import Callable, Sequence
@@ -44,6 +46,9 @@ DAMPING = 1.5
 """N·m·s/rad: about half of critical damping on the base, so the hand does not ring. It damps
 the arm's velocity relative to the hand's (a hand moving along the path, holding the arm by a
 spring), so the spring does not lag the motion by the damping force over its stiffness."""
+GRIP_NM = 2.0
+"""The most the hand pushes (N·m): several times what the motion needs (under 1 N·m), and a
+bound on what a stalled hand can do, since a disturbance is held until changed."""
 STREAM_HZ = 100.0
 
 
@@ -104,10 +109,20 @@ class Hand:
         efforts = [0.0] * JOINTS
         for stroke in self.strokes:
             j = stroke.joint
-            efforts[j] = STIFFNESS * (ref[j] - me["q"][j]) + DAMPING * (
-                stroke.rate(s) - me["qd"][j]
-            )
+            spring = STIFFNESS * (ref[j] - me["q"][j]) + DAMPING * (stroke.rate(s) - me["qd"][j])
+            efforts[j] = max(-GRIP_NM, min(GRIP_NM, spring))
         return efforts
+
+
+def _recv(sock: socket.socket, block: bool) -> bytes:
+    """The bytes waiting (blocking for some if `block`, up to the socket's timeout; b"" if
+    none wait). EOF raises. (A socket with a timeout waits even with MSG_DONTWAIT.)"""
+    if not block and not select.select([sock], [], [], 0.0)[0]:
+        return b""
+    chunk = sock.recv(65536)
+    if not chunk:
+        raise ConnectionError("the lab closed the stream")
+    return chunk
 
 
 def _staged(sample: dict[str, Any] | None) -> bool:
@@ -138,19 +153,31 @@ class GroundTruth:
         self._thread.start()
 
     def _run(self) -> None:
+        sock, unpacker = self._stream.sock, self._stream.unpacker
         try:
             while not self._stop.is_set():
-                message = self._stream.receive()
-                if message.get("type") != "joints":
-                    continue
-                arm, t = int(message["arm"]), float(message["t"])
-                self.latest[arm] = message
-                self.samples.setdefault(arm, []).append((t, list(message["q"])))
-                if message.get("error_state") and arm not in self.faults:
-                    self.faults[arm] = message
+                # Take everything that has arrived, then push once on the freshest sample:
+                # on a loaded machine samples queue up, and a spring acting on old states
+                # is a spring with a delay, which rings.
+                unpacker.feed(_recv(sock, block=True))
+                while chunk := _recv(sock, block=False):
+                    unpacker.feed(chunk)
+                fresh: set[int] = set()
+                for message in unpacker:
+                    if not isinstance(message, dict) or message.get("type") != "joints":
+                        continue
+                    arm, t = int(message["arm"]), float(message["t"])
+                    self.latest[arm] = message
+                    self.samples.setdefault(arm, []).append((t, list(message["q"])))
+                    if message.get("error_state") and arm not in self.faults:
+                        self.faults[arm] = message
+                    fresh.add(arm)
                 for hand in self.hands:
-                    if hand.leader == arm and (efforts := hand.push(t, self.latest)) is not None:
-                        self._push.call("disturbance", efforts=efforts, arm=arm)
+                    if hand.leader not in fresh:
+                        continue
+                    t = float(self.latest[hand.leader]["t"])
+                    if (efforts := hand.push(t, self.latest)) is not None:
+                        self._push.call("disturbance", efforts=efforts, arm=hand.leader)
         except BaseException as exc:  # surfaced by close(): a dead stream fails the test
             if not self._stop.is_set():
                 self.error = exc
@@ -322,8 +349,10 @@ class LeRobot:
                 cwd=self.home,
             )
         except subprocess.TimeoutExpired as exc:
-            out = (exc.stdout or "") + (exc.stderr or "")
-            out = out if isinstance(out, str) else out.decode("utf-8", "replace")
+            out = "".join(
+                x if isinstance(x, str) else x.decode("utf-8", "replace")
+                for x in (exc.stdout or "", exc.stderr or "")
+            )
             raise AssertionError(
                 f"{command} did not finish in {timeout_s:g} s:\n{out[-3000:]}\n{context()}"
             ) from None
