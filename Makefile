@@ -45,7 +45,7 @@ LEROBOT_VERSION ?= 0.5.1
 LEROBOT_TROSSEN_GIT ?= https://github.com/TrossenRobotics/lerobot_trossen
 LEROBOT_TROSSEN_COMMIT ?= ca54910f09d3bb24bc1901fe8104e7fdaa674683
 LEROBOT_PYTHON ?= python3.12
-LEROBOT_VENV := .venv-lerobot
+LEROBOT_VENV ?= .venv-lerobot
 # Why the environment could not be built, one line, read by tests/lerobot for its skip reason.
 LEROBOT_UNAVAILABLE := $(LEROBOT_VENV).unavailable
 LEROBOT_PYTHON_EXE := $(shell p='$(LEROBOT_PYTHON)'; "$$p" -c 'import sys; print(sys.executable)' \
@@ -58,7 +58,8 @@ $(LEROBOT_VENV)/.installed:
 	[ "$(ARCH)" = x86_64 ] || fail "trossen-arm is published for x86_64 only ($(ARCH) here)"; \
 	[ -n "$(LEROBOT_PYTHON_EXE)" ] || fail "no $(LEROBOT_PYTHON) (the plugin wants Python 3.12; set LEROBOT_PYTHON)"; \
 	rm -rf $(LEROBOT_VENV).src; \
-	git clone --quiet --no-checkout '$(LEROBOT_TROSSEN_GIT)' $(LEROBOT_VENV).src 2>/dev/null \
+	GIT_TERMINAL_PROMPT=0 git -c http.lowSpeedLimit=1000 -c http.lowSpeedTime=30 clone --quiet \
+		--no-checkout '$(LEROBOT_TROSSEN_GIT)' $(LEROBOT_VENV).src 2>/dev/null \
 		|| fail "plugin source $(LEROBOT_TROSSEN_GIT) unreachable (set LEROBOT_TROSSEN_GIT to a clone)"; \
 	git -C $(LEROBOT_VENV).src checkout --quiet $(LEROBOT_TROSSEN_COMMIT) \
 		|| fail "plugin commit $(LEROBOT_TROSSEN_COMMIT) not in $(LEROBOT_TROSSEN_GIT)"; \

@@ -17,8 +17,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "interop"))
 
-from interop_harness import REPO, Emulator, launch, next_address, shutdown
-from lerobot_harness import LeRobot
+from interop_harness import REPO, Emulator, shutdown
+from lerobot_harness import LeRobot, start_arms
 
 VENV = Path(os.environ.get("INERVE_LEROBOT_VENV", REPO / ".venv-lerobot"))
 """Where `make lerobot-venv` builds LeRobot and the plugin; INERVE_LEROBOT_VENV names another."""
@@ -46,20 +46,6 @@ def lerobot_bin() -> Path:
 @pytest.fixture
 def lerobot(lerobot_bin: Path, tmp_path: Path) -> LeRobot:
     return LeRobot(lerobot_bin, tmp_path)
-
-
-def start_arms(count: int) -> Emulator:
-    """One daemon serving `count` arms on the default settings (wxai plant, no payload
-    override, realtime clock); lab arm i is the i-th address. If another run takes an
-    address between the probe and the bind, try fresh ones."""
-    for attempt in range(3):
-        extra = [a for _ in range(count - 1) for a in ("--arm-ip", next_address())]
-        try:
-            return launch("--plant", "wxai", *extra)
-        except AssertionError:
-            if attempt == 2:
-                raise
-    raise AssertionError("unreachable")
 
 
 @pytest.fixture

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from interop_harness import Emulator
+from interop_harness import Emulator, launch, next_address
 
 from emulator.lab import LabConnection
 
@@ -306,6 +306,20 @@ def match(trace: Trace, t: np.ndarray, q: np.ndarray, slack_s: float = 0.4) -> M
         slips.append(abs(placed - nominal))
     err = np.concatenate(errors)
     return Match(start, float(err.max()), float(np.sqrt(np.mean(err**2))), max(slips))
+
+
+def start_arms(count: int) -> Emulator:
+    """One daemon serving `count` arms on the default settings (wxai plant, no payload
+    override, realtime clock); lab arm i is the i-th address. If another run takes an
+    address between the probe and the bind, try fresh ones."""
+    for attempt in range(3):
+        extra = [a for _ in range(count - 1) for a in ("--arm-ip", next_address())]
+        try:
+            return launch("--plant", "wxai", *extra)
+        except AssertionError:
+            if attempt == 2:
+                raise
+    raise AssertionError("unreachable")
 
 
 # --- LeRobot's commands --------------------------------------------------------------------------

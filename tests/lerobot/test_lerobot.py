@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import re
 import statistics
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import start_arms
-from interop_harness import shutdown
+from interop_harness import Emulator, shutdown
 from lerobot_harness import (
     MOTION,
     GroundTruth,
@@ -30,10 +29,13 @@ from lerobot_harness import (
     Stroke,
     Trace,
     match,
+    start_arms,
     tracking,
 )
 
 pytestmark = [pytest.mark.interop, pytest.mark.lerobot]
+
+Arms = Callable[[int], tuple[Emulator, list[str]]]
 
 TELEOP_S = 6.0
 """Seconds of teleoperation: three base strokes, two shoulder strokes."""
@@ -114,7 +116,7 @@ def _teleop_args(teleop: dict[str, str], robot: dict[str, str], seconds: float) 
     ]
 
 
-def test_teleoperate(lerobot: LeRobot, arms) -> None:  # type: ignore[no-untyped-def]
+def test_teleoperate(lerobot: LeRobot, arms: Arms) -> None:
     """The hand moves the leader; the follower follows within LAG_S and TRACK_RAD."""
     emu, (leader_ip, follower_ip) = arms(2)
     hand = Hand(leader=0, followers=(1,))
@@ -211,7 +213,7 @@ def test_record(recording: Recording) -> None:
     assert starts[1] >= starts[0] + EPISODE_S, "the episodes overlap in time"
 
 
-def test_replay(recording: Recording, lerobot: LeRobot, arms) -> None:  # type: ignore[no-untyped-def]
+def test_replay(recording: Recording, lerobot: LeRobot, arms: Arms) -> None:
     """lerobot-replay of episode 0 on a fresh follower retraces the recorded trajectory."""
     emu, (follower_ip,) = arms(1)
     with GroundTruth(emu) as truth:
@@ -244,7 +246,7 @@ def test_replay(recording: Recording, lerobot: LeRobot, arms) -> None:  # type: 
     assert fit.error_rad <= REPLAY_RAD
 
 
-def test_bimanual_teleoperate(lerobot: LeRobot, arms) -> None:  # type: ignore[no-untyped-def]
+def test_bimanual_teleoperate(lerobot: LeRobot, arms: Arms) -> None:
     """Four arms in one daemon: the two hands move their leaders in opposite directions (so
     a swapped pair cannot pass), and each follower follows its own leader."""
     emu, (left_leader, right_leader, left_follower, right_follower) = arms(4)
