@@ -51,8 +51,13 @@ about 0.02 rad) plus its lag behind a 0.63 rad/s stroke."""
 LAG_S = 0.25
 """The follower's delay behind the leader: the plugin's goal time (3 / its 30 Hz loop rate,
 0.1 s) plus a loop period or two; measured about 0.1 s."""
-TRACK_RAD = 0.05
-"""The follower against the leader once the lag is taken out (every arm joint)."""
+TRACK_RMS_RAD = 0.01
+"""The follower against the leader once the lag is taken out, rms over the arm joints
+(measured 0.002 to 0.004 rad)."""
+TRACK_RAD = 0.08
+"""The same, worst joint and instant (measured 0.01 to 0.04 rad): one late LeRobot loop
+iteration (the machine is shared) holds the follower while the leader moves on at up to
+0.63 rad/s, a spike of speed times delay."""
 RECORD_RAD = 0.02
 """The dataset's leader positions against the ground truth: a 30 Hz frame stamped at its
 nominal time, read a few ms off it at up to 0.63 rad/s."""
@@ -61,11 +66,13 @@ REPLAY_RAD = 0.05
 positions), each half second placed where it fits (which takes out the follower's lag)."""
 
 
-def _ticks(output: str) -> float:
-    """The median loop rate lerobot-teleoperate printed ("Teleop loop time: ... (58 Hz)")."""
-    rates = [float(hz) for hz in re.findall(r"Teleop loop time: [0-9.]+ms \(([0-9]+) Hz\)", output)]
-    assert rates, f"lerobot-teleoperate printed no loop time:\n{output[-2000:]}"
-    return statistics.median(rates)
+def _ticks(output: str) -> str:
+    """lerobot-teleoperate's loop as it printed it ("Teleop loop time: 16.67ms (60 Hz)"):
+    the median rate and the slowest iteration (a late one shows as a spike of error)."""
+    loops = [float(ms) for ms in re.findall(r"Teleop loop time: ([0-9.]+)ms", output)]
+    assert loops, f"lerobot-teleoperate printed no loop time:\n{output[-2000:]}"
+    rate = 1e3 / statistics.median(loops)
+    return f"{rate:.0f} Hz loop ({len(loops)} loops, slowest {max(loops):.0f} ms)"
 
 
 def _engaged(*hands: Hand) -> tuple[float, float]:
@@ -104,6 +111,7 @@ def _check_follow(leader: Trace, follower: Trace, what: str) -> None:
         f"(rms {fit.rms_rad:.4f}), {fit.raw_error_rad:.3f} rad at the same instant"
     )
     assert fit.lag_s <= LAG_S, f"{what}: the follower lags {fit.lag_s:.3f} s"
+    assert fit.rms_rad <= TRACK_RMS_RAD, f"{what}: the follower strays {fit.rms_rad:.4f} rad rms"
     assert fit.error_rad <= TRACK_RAD, f"{what}: the follower strays {fit.error_rad:.4f} rad"
 
 
@@ -117,7 +125,8 @@ def _teleop_args(teleop: dict[str, str], robot: dict[str, str], seconds: float) 
 
 
 def test_teleoperate(lerobot: LeRobot, arms: Arms) -> None:
-    """The hand moves the leader; the follower follows within LAG_S and TRACK_RAD."""
+    """The hand moves the leader; the follower follows within LAG_S, TRACK_RMS_RAD and
+    TRACK_RAD."""
     emu, (leader_ip, follower_ip) = arms(2)
     hand = Hand(leader=0, followers=(1,))
     with GroundTruth(emu, [hand]) as truth:
@@ -134,7 +143,7 @@ def test_teleoperate(lerobot: LeRobot, arms: Arms) -> None:
     t0, t1 = _engaged(hand)
     leader, follower = truth.trace(0, t0, t1), truth.trace(1, t0 + 0.5, t1)
     worst = _check_hand(hand, leader)
-    print(f"teleoperate: {_ticks(out):.0f} Hz loop, leader within {worst:.3f} rad of the hand")
+    print(f"teleoperate: {_ticks(out)}, leader within {worst:.3f} rad of the hand")
     _check_follow(leader, follower, "teleoperate")
 
 
@@ -274,7 +283,7 @@ def test_bimanual_teleoperate(lerobot: LeRobot, arms: Arms) -> None:
             truth.describe_faults,
         )
     t0, t1 = _engaged(*hands)
-    print(f"bimanual: {_ticks(out):.0f} Hz loop")
+    print(f"bimanual: {_ticks(out)}")
     for side, hand, follower in (("left", hands[0], 2), ("right", hands[1], 3)):
         leader = truth.trace(hand.leader, t0, t1)
         _check_hand(hand, leader)
