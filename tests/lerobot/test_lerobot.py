@@ -81,10 +81,12 @@ def _engaged(*hands: Hand) -> tuple[float, float]:
     """The span every hand was on its leader (engaged after the command connected both arms,
     released when its disconnect took the leader out of gravity compensation)."""
     for hand in hands:
-        assert hand.engaged_t is not None, "the hand never engaged: leader never free, or "
-        "follower never staged"
-        assert hand.released_t is not None, "the command never took the leader out of "
-        "external_effort"
+        assert hand.engaged_t is not None, (
+            "the hand never engaged: the leader never free, or the follower never staged"
+        )
+        assert hand.released_t is not None, (
+            "the command never took the leader out of external_effort"
+        )
     return max(h.engaged_t or 0.0 for h in hands), min(h.released_t or 0.0 for h in hands)
 
 
