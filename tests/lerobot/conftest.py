@@ -1,24 +1,19 @@
 """Fixtures of the LeRobot suite: the LeRobot environment (or the reason it is missing) and
 emulator daemons with several arms, stopped at teardown.
 
-The daemons are started by the interop suite's harness (tests/interop/interop_harness.py),
-which this directory shares: its directory is put on the import path here, as pytest does for
-the interop tests themselves.
+The daemons are real `python -m emulator` processes, started and stopped by harness.process.
 """
 
 from __future__ import annotations
 
 import os
-import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "interop"))
-
-from interop_harness import REPO, Emulator, shutdown
 from lerobot_harness import LeRobot, start_arms
+
+from harness.process import REPO, Emulator, shutdown
 
 VENV = Path(os.environ.get("INERVE_LEROBOT_VENV", REPO / ".venv-lerobot"))
 """Where `make lerobot-venv` builds LeRobot and the plugin; INERVE_LEROBOT_VENV names another."""

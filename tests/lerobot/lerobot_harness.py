@@ -28,9 +28,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from interop_harness import Emulator, launch, next_address
 
 from emulator.lab import LabConnection
+from harness.process import Emulator, launch
+from hostio.ports import free_loopbacks
 
 EXTERNAL_EFFORT = 3
 POSITION = 1
@@ -313,7 +314,7 @@ def start_arms(count: int) -> Emulator:
     override, realtime clock); lab arm i is the i-th address. If another run takes an
     address between the probe and the bind, try fresh ones."""
     for attempt in range(3):
-        extra = [a for _ in range(count - 1) for a in ("--arm-ip", next_address())]
+        extra = [a for ip in free_loopbacks(count - 1) for a in ("--arm-ip", ip)]
         try:
             return launch("--plant", "wxai", *extra)
         except AssertionError:

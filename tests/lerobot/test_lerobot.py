@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from interop_harness import Emulator, shutdown
 from lerobot_harness import (
     MOTION,
     GroundTruth,
@@ -32,6 +31,8 @@ from lerobot_harness import (
     start_arms,
     tracking,
 )
+
+from harness.process import Emulator, shutdown
 
 pytestmark = [pytest.mark.interop, pytest.mark.lerobot]
 
