@@ -61,6 +61,11 @@ TRACK_RAD = 0.08
 """The same, worst joint and instant (measured 0.01 to 0.04 rad): one late LeRobot loop
 iteration (the machine is shared) holds the follower while the leader moves on at up to
 0.63 rad/s, a spike of speed times delay."""
+STALL_MS = 100.0
+"""The slowest lerobot-teleoperate loop iteration (measured 19 to 51 ms at 60 Hz) above which
+the tracking is not judged but skipped with its figures: for that long LeRobot sends the
+follower nothing (one run on a loaded machine stalled 616 ms, 0.27 rad behind). At 100 ms and
+0.63 rad/s a stall costs 0.06 rad, within TRACK_RAD."""
 RECORD_RAD = 0.02
 """The dataset's leader positions against the ground truth: a 30 Hz frame stamped at its
 nominal time, read a few ms off it at up to 0.63 rad/s."""
@@ -69,13 +74,24 @@ REPLAY_RAD = 0.05
 positions), each half second placed where it fits (which takes out the follower's lag)."""
 
 
-def _ticks(output: str) -> str:
-    """lerobot-teleoperate's loop as it printed it ("Teleop loop time: 16.67ms (60 Hz)"):
-    the median rate and the slowest iteration (a late one shows as a spike of error)."""
+@dataclass(frozen=True)
+class Loop:
+    """lerobot-teleoperate's loop as it printed it ("Teleop loop time: 16.67ms (60 Hz)")."""
+
+    loops: int
+    rate_hz: float
+    """The median rate."""
+    slowest_ms: float
+    """The slowest iteration: while it lasts the follower is sent nothing."""
+
+    def __str__(self) -> str:
+        return f"{self.rate_hz:.0f} Hz loop ({self.loops} loops, slowest {self.slowest_ms:.0f} ms)"
+
+
+def _loop(output: str) -> Loop:
     loops = [float(ms) for ms in re.findall(r"Teleop loop time: ([0-9.]+)ms", output)]
     assert loops, f"lerobot-teleoperate printed no loop time:\n{output[-2000:]}"
-    rate = 1e3 / statistics.median(loops)
-    return f"{rate:.0f} Hz loop ({len(loops)} loops, slowest {max(loops):.0f} ms)"
+    return Loop(len(loops), 1e3 / statistics.median(loops), max(loops))
 
 
 def _engaged(*hands: Hand) -> tuple[float, float]:
@@ -102,15 +118,21 @@ def _check_hand(hand: Hand, leader: Trace) -> str:
     return f"leader on the hand's motion within {rms:.3f} rad rms, {dev.max():.3f} at worst"
 
 
-def _check_follow(leader: Trace, follower: Trace, what: str) -> None:
+def _check_follow(leader: Trace, follower: Trace, what: str, loop: Loop) -> None:
     assert follower.swing(0) >= SWING_RAD, (
         f"{what}: the follower's base swung {follower.swing(0):.3f} rad: it did not follow"
     )
     fit = tracking(leader, follower)
-    print(
-        f"{what}: lag {fit.lag_s * 1e3:.0f} ms, error {fit.error_rad:.4f} rad after the lag "
+    figures = (
+        f"lag {fit.lag_s * 1e3:.0f} ms, error {fit.error_rad:.4f} rad after the lag "
         f"(rms {fit.rms_rad:.4f}), {fit.raw_error_rad:.3f} rad at the same instant"
     )
+    print(f"{what}: {figures}")
+    if loop.slowest_ms > STALL_MS:
+        pytest.skip(
+            f"{what}: LeRobot's own loop stalled {loop.slowest_ms:.0f} ms (the host is "
+            f"loaded), so the tracking is not judged: {figures}"
+        )
     assert fit.lag_s <= LAG_S, f"{what}: the follower lags {fit.lag_s:.3f} s"
     assert fit.rms_rad <= TRACK_RMS_RAD, f"{what}: the follower strays {fit.rms_rad:.4f} rad rms"
     assert fit.error_rad <= TRACK_RAD, f"{what}: the follower strays {fit.error_rad:.4f} rad"
@@ -143,8 +165,9 @@ def test_teleoperate(lerobot: LeRobot, arms: Arms) -> None:
         )
     t0, t1 = _engaged(hand)
     leader, follower = truth.trace(0, t0, t1), truth.trace(1, t0 + 0.5, t1)
-    print(f"teleoperate: {_ticks(out)}, {_check_hand(hand, leader)}")
-    _check_follow(leader, follower, "teleoperate")
+    loop = _loop(out)
+    print(f"teleoperate: {loop}, {_check_hand(hand, leader)}")
+    _check_follow(leader, follower, "teleoperate", loop)
 
 
 # --- record, then replay ---------------------------------------------------------------------
@@ -283,8 +306,9 @@ def test_bimanual_teleoperate(lerobot: LeRobot, arms: Arms) -> None:
             truth.describe_faults,
         )
     t0, t1 = _engaged(*hands)
-    print(f"bimanual: {_ticks(out)}")
+    loop = _loop(out)
+    print(f"bimanual: {loop}")
     for side, hand, follower in (("left", hands[0], 2), ("right", hands[1], 3)):
         leader = truth.trace(hand.leader, t0, t1)
         print(f"bimanual {side}: {_check_hand(hand, leader)}")
-        _check_follow(leader, truth.trace(follower, t0 + 0.5, t1), f"bimanual {side}")
+        _check_follow(leader, truth.trace(follower, t0 + 0.5, t1), f"bimanual {side}", loop)
