@@ -46,11 +46,12 @@ going to sleep on disconnect, each, around the seconds it runs."""
 
 SWING_RAD = 0.3
 """The hand swings the base 0.4 rad; less than this and the leader did not really move."""
-HAND_RMS_RAD = 0.03
-"""The leader against the hand's reference, rms (measured about 0.01 rad): the spring's dead
-band (friction over stiffness, about 0.02 rad) and its lag behind a 0.63 rad/s stroke. Only the
-rms is bounded: the hand is the test's own Python thread, and on a shared machine it sometimes
-stalls (measured up to 0.09 rad at worst)."""
+HAND_RMS_RAD = 0.1
+"""The leader against the hand's reference, rms (measured 0.010 to 0.016 rad: the spring's dead
+band, friction over stiffness, and its lag behind a 0.63 rad/s stroke; 0.058 once on a host at
+load 8, where the hand, the test's own Python thread, stalls). Loose, because the follower is
+judged against the leader's true path, not against the reference: this only shows that the
+hand's motion, not some other, moved the leader."""
 LAG_S = 0.25
 """The follower's delay behind the leader: the plugin's goal time (3 / its 30 Hz loop rate,
 0.1 s) plus a loop period or two; measured about 0.1 s."""
@@ -66,9 +67,12 @@ STALL_MS = 100.0
 the tracking is not judged but skipped with its figures: for that long LeRobot sends the
 follower nothing (one run on a loaded machine stalled 616 ms, 0.27 rad behind). At 100 ms and
 0.63 rad/s a stall costs 0.06 rad, within TRACK_RAD."""
-RECORD_RAD = 0.02
-"""The dataset's leader positions against the ground truth: a 30 Hz frame stamped at its
-nominal time, read a few ms off it at up to 0.63 rad/s."""
+RECORD_RMS_RAD = 0.005
+"""The dataset's leader positions against the ground truth, rms (measured 0.0003 to 0.002 rad):
+a 30 Hz frame stamped at its nominal time, read a few ms off it at up to 0.63 rad/s."""
+RECORD_RAD = 0.05
+"""The same at the worst frame (measured 0.002 to 0.022 rad): one late frame inside a half
+second is read tens of ms after its stamp (slips up to 56 ms seen on a loaded host)."""
 REPLAY_RAD = 0.05
 """The replayed follower against the episode's recorded trajectory (its actions: the leader's
 positions), each half second placed where it fits (which takes out the follower's lag)."""
@@ -240,6 +244,7 @@ def test_record(recording: Recording) -> None:
             f"{fit.error_rad:.4f} rad, rms {fit.rms_rad:.4f} rad against the truth "
             f"(timestamps slip up to {fit.slip_s * 1e3:.0f} ms)"
         )
+        assert fit.rms_rad <= RECORD_RMS_RAD, f"episode {index}: {fit.rms_rad:.4f} rad rms off"
         assert fit.error_rad <= RECORD_RAD, f"episode {index}: {fit.error_rad:.4f} rad off"
         starts.append(fit.start)
     assert starts[1] >= starts[0] + EPISODE_S, "the episodes overlap in time"
