@@ -63,7 +63,7 @@ TRACK_RAD = 0.08
 iteration (the machine is shared) holds the follower while the leader moves on at up to
 0.63 rad/s, a spike of speed times delay."""
 STALL_MS = 100.0
-"""The slowest lerobot-teleoperate loop iteration (measured 19 to 51 ms at 60 Hz) above which
+"""The slowest lerobot-teleoperate loop iteration (measured 19 to 58 ms at 60 Hz) above which
 the tracking is not judged but skipped with its figures: for that long LeRobot sends the
 follower nothing (one run on a loaded machine stalled 616 ms, 0.27 rad behind). At 100 ms and
 0.63 rad/s a stall costs 0.06 rad, within TRACK_RAD."""
@@ -71,7 +71,7 @@ RECORD_RMS_RAD = 0.005
 """The dataset's leader positions against the ground truth, rms (measured 0.0003 to 0.002 rad):
 a 30 Hz frame stamped at its nominal time, read a few ms off it at up to 0.63 rad/s."""
 RECORD_RAD = 0.05
-"""The same at the worst frame (measured 0.002 to 0.022 rad): one late frame inside a half
+"""The same at the worst frame (measured 0.002 to 0.024 rad): one late frame inside a half
 second is read tens of ms after its stamp (slips up to 56 ms seen on a loaded host)."""
 REPLAY_RAD = 0.05
 """The replayed follower against the episode's recorded trajectory (its actions: the leader's
