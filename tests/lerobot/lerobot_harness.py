@@ -294,17 +294,18 @@ SEGMENT = 15
 of the motion, short enough that a few late frames before it do not count against it."""
 
 
-def match(trace: Trace, t: np.ndarray, q: np.ndarray, slack_s: float = 0.4) -> Match:
+def match(trace: Trace, t: np.ndarray, q: np.ndarray, slack_s: float = 0.3) -> Match:
     """Place the recording in the ground truth as a whole, then each segment of it within
-    `slack_s` of its nominal place; the errors of the segments at their best places."""
+    `slack_s` of where the one before it fits; the errors of the segments at their places."""
     start = best_offset(trace, t, q)
     errors, slips = [], []
+    placed = start
     for i in range(0, len(t), SEGMENT):
         ts, qs = t[i : i + SEGMENT], q[i : i + SEGMENT]
-        nominal = start
-        placed = best_offset(trace, ts, qs, (nominal - slack_s, nominal + slack_s))
+        # Searched around the previous segment's place: a stall delays every later frame.
+        placed = best_offset(trace, ts, qs, (placed - slack_s, placed + slack_s))
         errors.append(np.abs(trace.at(placed + ts)[:, :6] - qs[:, :6]))
-        slips.append(abs(placed - nominal))
+        slips.append(abs(placed - start))
     err = np.concatenate(errors)
     return Match(start, float(err.max()), float(np.sqrt(np.mean(err**2))), max(slips))
 

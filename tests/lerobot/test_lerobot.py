@@ -73,9 +73,13 @@ a 30 Hz frame stamped at its nominal time, read a few ms off it at up to 0.63 ra
 RECORD_RAD = 0.05
 """The same at the worst frame (measured 0.002 to 0.024 rad): one late frame inside a half
 second is read tens of ms after its stamp (slips up to 56 ms seen on a loaded host)."""
-REPLAY_RAD = 0.05
+REPLAY_RMS_RAD = 0.02
 """The replayed follower against the episode's recorded trajectory (its actions: the leader's
-positions), each half second placed where it fits (which takes out the follower's lag)."""
+positions), each half second placed where it fits (which takes out the follower's lag), rms
+(measured 0.002 rad; 0.011 once lerobot-replay's loop stalled on a loaded host)."""
+REPLAY_RAD = 0.1
+"""The same at the worst frame (measured 0.008 to 0.013 rad; 0.079 across that stall: the
+follower holds while the trajectory goes on, and the replay prints no loop times to tell)."""
 
 
 @dataclass(frozen=True)
@@ -280,7 +284,8 @@ def test_replay(recording: Recording, lerobot: LeRobot, arms: Arms) -> None:
     )
     swing = np.ptp(replayed.at(fit.start + ts)[:, 0])
     assert swing >= SWING_RAD, f"the replay swung the base {swing:.3f} rad: it did not move"
-    assert fit.error_rad <= REPLAY_RAD
+    assert fit.rms_rad <= REPLAY_RMS_RAD, f"replay: {fit.rms_rad:.4f} rad rms off"
+    assert fit.error_rad <= REPLAY_RAD, f"replay: {fit.error_rad:.4f} rad off"
 
 
 def test_bimanual_teleoperate(lerobot: LeRobot, arms: Arms) -> None:
