@@ -63,7 +63,7 @@ TRACK_RAD = 0.08
 iteration (the machine is shared) holds the follower while the leader moves on at up to
 0.63 rad/s, a spike of speed times delay."""
 STALL_MS = 100.0
-"""The slowest lerobot-teleoperate loop iteration (measured 19 to 58 ms at 60 Hz) above which
+"""The slowest lerobot-teleoperate loop iteration (measured 17 to 64 ms at 60 Hz) above which
 the tracking is not judged but skipped with its figures: for that long LeRobot sends the
 follower nothing (one run on a loaded machine stalled 616 ms, 0.27 rad behind). At 100 ms and
 0.63 rad/s a stall costs 0.06 rad, within TRACK_RAD."""
