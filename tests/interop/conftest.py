@@ -38,7 +38,7 @@ def start_emulator() -> Iterator[Callable[..., Emulator]]:
 
 @pytest.fixture
 def emulator(start_emulator: Callable[..., Emulator]) -> Emulator:
-    """A default emulator: wxai plant, 0.2 kg payload, firmware 1.11.1, realtime clock."""
+    """A default emulator: wxai plant, no payload, firmware 1.11.1, realtime clock."""
     return start_emulator()
 
 
