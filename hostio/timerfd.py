@@ -13,8 +13,6 @@ import ctypes
 import os
 import struct
 import time
-from collections import deque
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -74,26 +72,62 @@ def monotonic() -> float:
     return time.monotonic()
 
 
-@dataclass
+class Ring:
+    """The last `size` values of a stream, in one preallocated array.
+
+    A window of a loop's timing holds minutes of ticks (60 000 at 500 Hz): as a deque of Python
+    floats it would grow the process by megabytes over its first minutes and cost a conversion
+    of every element at each summary; here its memory is fixed from the start and a summary
+    reads the array.
+    """
+
+    def __init__(self, size: int, dtype: type = float) -> None:
+        self._data: np.ndarray = np.zeros(size, dtype=dtype)
+        self._next = 0
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    def append(self, value: float) -> None:
+        self._data[self._next] = value
+        self._next = (self._next + 1) % self._data.size
+        self._count = min(self._count + 1, self._data.size)
+
+    def last(self, default: float = 0.0) -> float:
+        return float(self._data[self._next - 1]) if self._count else default
+
+    def latest(self, n: int) -> np.ndarray:
+        """The last `n` values (as many as are kept), oldest first, as a copy."""
+        n = min(n, self._count)
+        index = (self._next - n + np.arange(n)) % self._data.size
+        return self._data[index]
+
+    def values(self) -> np.ndarray:
+        return self.latest(self._count)
+
+    def clear(self) -> None:
+        self._next = self._count = 0
+
+
 class TickTiming:
     """Lateness of each tick's wake-up behind its deadline, and the ticks that were missed."""
 
-    window: int = 60_000
-    lateness_s: deque[float] = field(default_factory=deque)
-    ticks: int = 0
-    missed: int = 0
+    def __init__(self, window: int = 60_000) -> None:
+        self.window = window
+        self.lateness_s = Ring(window)
+        self.ticks = 0
+        self.missed = 0
 
     def record(self, lateness: float, missed: int) -> None:
         self.ticks += 1 + missed
         self.missed += missed
         self.lateness_s.append(lateness)
-        if len(self.lateness_s) > self.window:
-            self.lateness_s.popleft()
 
     def summary(self) -> dict[str, float | int]:
-        if not self.lateness_s:
+        if not len(self.lateness_s):
             return {"ticks": self.ticks, "missed": self.missed}
-        ms = np.array(self.lateness_s) * 1e3
+        ms = self.lateness_s.values() * 1e3
         return {
             "ticks": self.ticks,
             "missed": self.missed,

@@ -57,7 +57,7 @@ def tick_records(subs: list[Subscription], t: float, timing: LoopTiming, arms: l
             )
         if "joints" not in sub.topics:
             continue
-        lateness = timing.lateness_s[-1] if timing.lateness_s else 0.0
+        lateness = timing.lateness_s.last()
         for arm in arms:
             if sub.wants("joints", arm.index):
                 sub.outbox.append(

@@ -6,13 +6,11 @@ Computed from the `now` the core is given, so the same figures come out of a rea
 
 from __future__ import annotations
 
-import itertools
-from collections import deque
 from typing import Any
 
 import numpy as np
 
-from hostio.timerfd import TickTiming
+from hostio.timerfd import Ring, TickTiming
 
 
 class LoopTiming(TickTiming):
@@ -33,14 +31,12 @@ class LoopTiming(TickTiming):
         self.wakeups = 0
         self.since_s = 0.0
         self.skipped = 0
-        self.missed_per_wake: deque[int] = deque()
+        self.missed_per_wake = Ring(window, np.int64)
 
     def record(self, lateness: float, missed: int) -> None:
         super().record(lateness, missed)
         self.wakeups += 1
         self.missed_per_wake.append(missed)
-        if len(self.missed_per_wake) > self.window:
-            self.missed_per_wake.popleft()
 
     def reset(self, now: float = 0.0) -> None:
         super().reset()
@@ -49,12 +45,9 @@ class LoopTiming(TickTiming):
         self.skipped = 0
         self.since_s = now
 
-    def recent(self, wakeups: int) -> tuple[list[float], list[int]]:
+    def recent(self, wakeups: int) -> tuple[np.ndarray, np.ndarray]:
         """Lateness and missed ticks of the last `wakeups` wake-ups (as many as are kept)."""
-        n = min(wakeups, len(self.lateness_s))
-        late = list(itertools.islice(reversed(self.lateness_s), n))
-        missed = list(itertools.islice(reversed(self.missed_per_wake), n))
-        return late[::-1], missed[::-1]
+        return self.lateness_s.latest(wakeups), self.missed_per_wake.latest(wakeups)
 
     def summary(self, now: float | None = None) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -63,7 +56,9 @@ class LoopTiming(TickTiming):
             "wakeups": self.wakeups,
             "skipped": self.skipped,
             "since_s": self.since_s,
-            **lateness_stats(list(self.lateness_s), list(self.missed_per_wake), self.period_s),
+            **lateness_stats(
+                self.lateness_s.values(), self.missed_per_wake.values(), self.period_s
+            ),
         }
         out["window_complete"] = out["samples"] == self.wakeups
         if now is not None:
@@ -71,13 +66,16 @@ class LoopTiming(TickTiming):
         return out
 
 
-def lateness_stats(lateness_s: list[float], missed: list[int], period_s: float) -> dict[str, Any]:
+def lateness_stats(
+    lateness_s: np.ndarray | list[float], missed: np.ndarray | list[int], period_s: float
+) -> dict[str, Any]:
+    total_missed = int(np.sum(missed))
     out: dict[str, Any] = {
         "samples": len(lateness_s),
-        "window_ticks": len(missed) + sum(missed),
-        "window_missed": sum(missed),
+        "window_ticks": len(missed) + total_missed,
+        "window_missed": total_missed,
     }
-    if lateness_s:
+    if len(lateness_s):
         ms = np.asarray(lateness_s) * 1e3
         out.update(
             lateness_ms_mean=float(ms.mean()),

@@ -106,7 +106,8 @@ def test_loop_timing_counts_and_percentiles_cover_the_same_window() -> None:
     assert (s["samples"], s["window_ticks"], s["window_missed"]) == (4, 6, 2)
     assert not s["window_complete"] and s["lateness_ms_max"] == pytest.approx(4.0)
     assert s["stall_ms_max"] == pytest.approx(4.0 + 2 * 2.0), "2 missed ticks of 2 ms + 4 ms"
-    assert timing.recent(2) == ([0.0, 0.0], [0, 0])
+    late, missed = timing.recent(2)
+    assert late.tolist() == [0.0, 0.0] and missed.tolist() == [0, 0]
     timing.reset(now=5.0)
     s = timing.summary(now=6.0)
     assert (s["ticks"], s["samples"], s["since_s"], s["elapsed_s"]) == (0, 0, 5.0, 1.0)
