@@ -10,6 +10,7 @@ zero or non-finite R has no LQR gain; the step stays within joint 0's range).
 from __future__ import annotations
 
 import argparse
+import math
 
 from protocol.description import standard_wxai_v0
 from protocol.lab import LAB_PORT as DEFAULT_LAB_PORT
@@ -101,6 +102,38 @@ RESOLUTION_MS = Setting(
     "resolution_ms", float, 1.0, "virtual clock: the step replies are timed with", "ms", 0.01, 100.0
 )
 
+# mpc
+U_MAX = Setting("u_max", float, 8.0, "actuator effort limit", "rad/s²", 0.0, 1e4, lo_open=True)
+HORIZON = Setting("horizon", int, 40, "MPC horizon N", "host ticks", 1, 1000)
+MPC_DELAYS_MS = Setting(
+    "delay_ms",
+    float,
+    None,
+    "uplink delays of the delayed rows (whole host ticks)",
+    "ms",
+    0.0,
+    10_000.0,
+)
+V_MAX = Setting("v_max", float, None, "MPC velocity bound", "rad/s", 0.0, 100.0, lo_open=True)
+
+# arm (the coupled arm's experiments: `arm hover|track|payload|delay|mpc`)
+PAYLOAD_KG = Setting("payload_kg", float, 0.2, "the payload the client is told", "kg", 0.0, 1.5)
+"""0 to 1.5 kg: the WidowX AI's rated payload is 1.5 kg."""
+PLANT_PAYLOAD_KG = Setting(
+    "plant_payload_kg", float, None, "the payload the lab sets (default: as told)", "kg", 0.0, 1.5
+)
+PAYLOAD_AFTER_KG = Setting(
+    "payload_after_kg", float, 0.5, "the plant's payload after the change", "kg", 0.0, 1.5
+)
+ARM_Q_TOL = Setting("q_tol", float, 0.05, "Bryson position tolerance", "rad", 1e-6, math.pi)
+ARM_V_TOL = Setting("v_tol", float, 1.0, "Bryson velocity tolerance", "rad/s", 1e-6, 100.0)
+A_TOL = Setting("a_tol", float, 8.0, "Bryson acceleration budget (× M_jj)", "rad/s²", 1e-6, 1e4)
+MOVE_S = Setting("move_s", float, 2.0, "the quintic move's duration", "s", 0.0, 60.0, lo_open=True)
+MAX_DELAY_MS = Setting("max_delay_ms", float, 60.0, "the largest delay tried", "ms", 0.0, 10_000.0)
+DELAY_STEP_MS = Setting(
+    "delay_step_ms", float, 10.0, "the delay's increment", "ms", 0.0, 10_000.0, lo_open=True
+)
+
 COMMON = {s.name: s for s in (RATE_HZ, LAB_PORT)}
 """Options every experiment shares (the arm experiments too)."""
 EXPERIMENTS: dict[str, dict[str, Setting]] = {
@@ -108,31 +141,72 @@ EXPERIMENTS: dict[str, dict[str, Setting]] = {
     "augmented": {s.name: s for s in (DELAY_MS, Q_TOL, V_TOL, U_TOL, STEP)},
     "latency": {s.name: s for s in (SECONDS, RESOLUTION_MS)},
     "bryson": {s.name: s for s in (Q_TOL, V_TOL, U_TOL, STEP)},
+    "mpc": {s.name: s for s in (U_MAX, HORIZON, MPC_DELAYS_MS, V_MAX, STEP)},
 }
+_ARM = (PAYLOAD_KG, PLANT_PAYLOAD_KG, ARM_Q_TOL, ARM_V_TOL, A_TOL)
+_MOVE = (MOVE_S,)
+EXPERIMENTS |= {
+    "arm hover": {s.name: s for s in _ARM},
+    "arm track": {s.name: s for s in (*_ARM, *_MOVE)},
+    "arm payload": {s.name: s for s in (*_ARM, PAYLOAD_AFTER_KG)},
+    "arm delay": {s.name: s for s in (*_ARM, *_MOVE, MAX_DELAY_MS, DELAY_STEP_MS)},
+    "arm mpc": {s.name: s for s in _ARM},
+}
+"""Keyed by the words that pick the experiment on the command line (`arm track`)."""
+POSES = {"q_star": "hover pose", "q_goal": "the move's goal pose"}
+"""The arm's 6-joint poses: six finite numbers, each within its joint's range."""
 
 
-def declare(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+def declare(
+    parser: argparse.ArgumentParser, words: tuple[str, ...] = ()
+) -> argparse.ArgumentParser:
     """`parser` with each declared flag's `type=` replaced by its declaration's check, and every
     flag's help saying its unit (from the declaration) and its default.
 
     The flags stay where `client.__main__` defines them; only their conversion changes, so
     an experiment added there without a declaration keeps argparse's own conversion. The
-    shared options are checked in every sub-command, however deep (`arm track ...`).
+    shared options are checked in every sub-command, however deep (`arm track ...`). `words`
+    are those a standalone parser stands for (("arm",) for `python -m client.experiments.arm`).
     """
-    _declare(parser, COMMON)
+    _declare(parser, COMMON, words)
     return parser
 
 
-def _declare(parser: argparse.ArgumentParser, settings: dict[str, Setting]) -> None:
+def _declare(
+    parser: argparse.ArgumentParser, settings: dict[str, Setting], words: tuple[str, ...]
+) -> None:
     for action in parser._actions:
         setting = settings.get(action.dest)
         if setting is not None and action.type is not None:
             action.type = setting.argtype()
+        elif action.dest in POSES:
+            action.type = pose
         if action.option_strings and action.help != argparse.SUPPRESS:
             action.help = _help(action, setting)
         if isinstance(action, argparse._SubParsersAction):
             for name, sub in action.choices.items():
-                _declare(sub, {**COMMON, **EXPERIMENTS.get(name, {})})
+                path = (*words, name)
+                _declare(sub, {**COMMON, **EXPERIMENTS.get(" ".join(path), {})}, path)
+
+
+def pose(text: str) -> tuple[float, ...]:
+    """An argparse `type=` for a 6-joint pose ("0 1 1 0 0 0" or "0,1,1,0,0,0"), each joint
+    within the range the WidowX AI's description gives it."""
+    limits = standard_wxai_v0().joint_limits[:6]
+    allowed = "six finite numbers, rad, each within its joint's range: " + ", ".join(
+        f"[{lim.position_min:.3g}, {lim.position_max:.3g}]" for lim in limits
+    )
+    try:
+        values = tuple(float(x) for x in text.replace(",", " ").split())
+    except ValueError:
+        values = ()
+    ok = len(values) == len(limits) and all(
+        math.isfinite(v) and lim.position_min <= v <= lim.position_max
+        for v, lim in zip(values, limits, strict=True)
+    )
+    if not ok:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {allowed}")
+    return values
 
 
 def _help(action: argparse.Action, setting: Setting | None) -> str:

@@ -91,9 +91,11 @@ services:
       WXAI_HOST: wxai
       INERVE_LAB_TOKEN: ${LAB_TOKEN:-inerve-compose}
     working_dir: /app
-    # The tests come from the checkout (read-only), the code under test from the image.
+    # The tests and their harness come from the checkout (read-only), the code under test
+    # from the image.
     volumes:
       - ../tests:/app/tests:ro
+      - ../harness:/app/harness:ro
       - ../pyproject.toml:/app/pyproject.toml:ro
     command: python -m pytest -m compose -p no:cacheprovider tests/compose
 

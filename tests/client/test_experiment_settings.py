@@ -80,11 +80,30 @@ def test_each_row_of_the_issue_gives_one_line_and_exit_2(argv: list[str]) -> Non
         ["arm", "hover", "--rate-hz", "1e9"],
         ["sweep", "--stdout"],  # rerun: refused (many recordings, one stdout)
         ["sweep", "--R"],
+        ["mpc", "--u-max", "nan"],
+        ["mpc", "--horizon", "0"],
+        ["mpc", "--delay-ms", "40", "-5"],
+        ["arm", "delay", "--max-delay-ms", "nan"],
+        ["arm", "hover", "--payload-kg", "-1"],
+        ["arm", "track", "--move-s", "0"],
+        ["arm", "hover", "--q-star", "0,1,1,0,0"],  # five joints
+        ["arm", "track", "--q-goal", "0 9 1 0 0 0"],  # the shoulder beyond its range
+        ["arm", "payload", "--payload-after-kg", "inf"],
     ],
     ids=" ".join,
 )
 def test_other_bad_values_are_refused_the_same_way(argv: list[str]) -> None:
     refused(*run_client(argv))
+
+
+def test_the_standalone_arm_program_checks_the_same_settings() -> None:
+    from client.experiments.arm import cli
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        status = cli.main(["hover", "--payload-kg", "nan"])
+    assert status == 2 and "--payload-kg: 'nan'" in err.getvalue(), err.getvalue()
+    assert len(err.getvalue().splitlines()) == 1, err.getvalue()
 
 
 def test_the_real_program_exits_2_with_one_line() -> None:
@@ -103,7 +122,7 @@ def test_the_declarations_defaults_are_the_parsers() -> None:
     """The declaration says what the flag defaults to; the parser must agree."""
     p = client_main.parser()
     for experiment, declared in EXPERIMENTS.items():
-        args = p.parse_args([experiment])
+        args = p.parse_args(experiment.split())
         for name, s in {**COMMON, **declared}.items():
             value = getattr(args, name)
             if s.default is None and value is None:  # sweep --step: chosen by --arm-joint
@@ -136,7 +155,7 @@ def command_lines(draw: st.DrawFn) -> tuple[list[str], dict[str, Any], str | Non
     declared = {**COMMON, **EXPERIMENTS[experiment]}
     names = draw(st.lists(st.sampled_from(sorted(declared)), unique=True, max_size=4))
     wrong = draw(st.none() | st.sampled_from(names)) if names else None
-    argv, expected = [experiment], {}
+    argv, expected = experiment.split(), {}
     for name in names:
         s = declared[name]
         value = draw(bad(s) if name == wrong else good(s))
@@ -155,4 +174,4 @@ def test_generated_command_lines(case: tuple[list[str], dict[str, Any], str | No
     args = client_main.parser().parse_args(argv)  # parsed only: nothing is run
     for name, value in expected.items():
         got = getattr(args, name)
-        assert (got == [value]) if name == "R" else (got == value), (name, got, value)
+        assert (got == [value]) if isinstance(got, list) else (got == value), (name, got, value)

@@ -13,6 +13,7 @@ from typing import Any
 from ... import rerun_args
 from ...arm.design import Tolerances
 from ...arm.viz import ArmTraceSink
+from ...settings import EXIT_USAGE, ConfigError, Parser, declare
 from ..report import exit_status, one_line_errors, status, table_stream, write_json
 from ..session import RefusedOnHardware
 from ..target import add_connection_options, format_plan, open_session, plan_header
@@ -92,10 +93,6 @@ def common_parser() -> argparse.ArgumentParser:
     return common
 
 
-def _floats(text: str) -> tuple[float, ...]:
-    return tuple(float(x) for x in text.replace(",", " ").split())
-
-
 def arm_options() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(add_help=False)
     g = p.add_argument_group("arm")
@@ -112,7 +109,7 @@ def arm_options() -> argparse.ArgumentParser:
     g.add_argument(
         "--plant-payload-kg", type=float, help="the payload the lab sets, kg (default: as told)"
     )
-    g.add_argument("--q-star", type=_floats, default=DEFAULT_Q_STAR, help="hover pose, 6 rad")
+    g.add_argument("--q-star", type=str, default=DEFAULT_Q_STAR, help="hover pose, 6 rad")
     g.add_argument("--q-tol", type=float, default=0.05, help="Bryson position tolerance (rad)")
     g.add_argument("--v-tol", type=float, default=1.0, help="Bryson velocity tolerance (rad/s)")
     g.add_argument(
@@ -148,9 +145,7 @@ def _add_subcommands(sub: Any, shared: Sequence[argparse.ArgumentParser]) -> Non
 
 
 def _move_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--q-goal", type=_floats, default=DEFAULT_Q_GOAL, help="the move's goal pose, 6 rad"
-    )
+    p.add_argument("--q-goal", type=str, default=DEFAULT_Q_GOAL, help="the move's goal pose, 6 rad")
     p.add_argument("--move-s", type=float, default=2.0, help="the quintic move's duration, s")
 
 
@@ -237,15 +232,19 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def parser() -> argparse.ArgumentParser:
     """Standalone: `python -m client.experiments.arm <hover|track|payload|delay> …`."""
-    p = argparse.ArgumentParser(prog="python -m client.experiments.arm", description=DESCRIPTION)
+    p = Parser(prog="python -m client.experiments.arm", description=DESCRIPTION)
     sub = p.add_subparsers(dest="arm_experiment", required=True)
     _add_subcommands(sub, [common_parser(), arm_options()])
-    return p
+    return declare(p, ("arm",))
 
 
 def main(argv: list[str] | None = None) -> int:
     p = parser()
-    args = p.parse_args(argv)
+    try:
+        args = p.parse_args(argv)
+    except ConfigError as exc:  # a refused value: one line, before any connection
+        print(f"{p.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
 
     def experiment() -> int:
         result = asyncio.run(run(args))
