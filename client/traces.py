@@ -7,10 +7,13 @@ the run: the rest of the rows, the run's table, its name; a run still open when 
 starts was not kept by the experiment and is named so. Targets (`rerun_args.Target`):
 
 * `save`: a folder, one `.rrd` per recorded run, written when the run ends (one chunk per
-  signal: a chunk every 50 ms made files 2.4x larger, for no viewer) by rerun's own file sink
-  under a hidden partial name, and renamed into place once rerun has written its footer and
-  the file reads back, so a crash or a full disk leaves every finished run whole
-  (`rerun DIR/*.rrd`) and nothing half-written under `*.rrd`;
+  signal: a chunk every 50 ms made files 2.4x larger, for no viewer). rerun encodes the run
+  into its binary-stream sink (footer included); this thread writes those bytes under a hidden
+  partial name and renames the file into place once it reads back, so a crash or a full disk
+  leaves every finished run whole (`rerun DIR/*.rrd`) and nothing half-written under `*.rrd`.
+  rerun's own file sink is not used: after ENOSPC its writer thread stops answering, and the
+  next `disconnect()` (and rerun's exit hook) then wait for it forever; a write of our own
+  fails with an `OSError` that says why;
 * `serve`: this process hosts a gRPC server that keeps the history for viewers that come later;
 * `connect`: a running viewer. rerun's gRPC sink blocks for about 5 s (and again on
   disconnect) when nobody listens, so each run first checks that the port answers and is
@@ -42,6 +45,8 @@ from .trace_views import blueprint, log_horizon, log_meta, log_rows, log_styles,
 APP_ID = "inerve-client"
 PROBE_TIMEOUT_S = 0.5
 """How long `connect` waits for a viewer's port before dropping a run (on the worker thread)."""
+FLUSH_TIMEOUT_S = 10.0
+"""`save`: how long rerun may take to encode a finished run before it counts as not saved."""
 STREAM_PERIOD_S = 0.05
 """How often the worker sends what live runs appended (a viewer sees a run within 0.1 s)."""
 BEGIN = "begin"
@@ -84,6 +89,8 @@ class _Run:
     segment_start: int = 0
     """Of those, the rows of the segments before `trace` (a joined run's offset)."""
     partial: Path | None = None
+    stream: Any = None
+    """`save`: rerun's binary stream of the recording (`rerun.BinaryStream`)."""
     chunks: int = 0
     """Times new rows were sent while the run was live."""
 
@@ -281,7 +288,7 @@ class TraceSink:
         if self.kind == "save":
             assert self.target is not None and self.target.folder is not None
             run.partial = self.target.folder / f".{self.experiment}-{run.seq:03d}.rrd.partial"
-            rec.set_sinks(rr.FileSink(str(run.partial)))
+            run.stream = rr.binary_stream(rec)
             rec.send_blueprint(layout, make_active=False, make_default=True)
         else:
             rec.connect_grpc(self.url, default_blueprint=layout)
@@ -348,12 +355,14 @@ class TraceSink:
             return
         final = run.partial.with_name(f"{self.experiment}-{run.seq:03d}-{_slug(item.name)}.rrd")
         try:
-            rec.disconnect()  # rerun writes the footer
+            data = run.stream.read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S) or b""
+            rec.disconnect()
+            _write(run.partial, data)
             _check_whole(run.partial)
             os.replace(run.partial, final)
         except (OSError, RuntimeError) as exc:
             run.partial.unlink(missing_ok=True)
-            self._lose(item.name, _disk_error(run.partial.parent) or exc)
+            self._lose(item.name, exc)
             return
         self.saved.append(item.name)
         self.files.append(final)
@@ -409,20 +418,12 @@ class TraceSink:
             self._server = None
 
 
-def _disk_error(folder: Path) -> OSError | None:
-    """Why a file came out cut, when the disk says so: rerun's file sink reports a failed write
-    only in its own log, so a small probe write asks the disk directly (ENOSPC, EIO, ...)."""
-    probe = folder / ".space-probe"
-    try:
-        with open(probe, "wb") as f:
-            f.write(bytes(64 * 1024))
-            f.flush()
-            os.fsync(f.fileno())
-    except OSError as exc:
-        return exc
-    finally:
-        probe.unlink(missing_ok=True)
-    return None
+def _write(path: Path, data: bytes) -> None:
+    """The whole file, on the disk (fsync) before it is renamed into place."""
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def _check_whole(path: Path) -> None:

@@ -321,9 +321,10 @@ def disk_full_isolated(
 ) -> dict[str, Any]:
     """`disk_full` in a child process, and whether that process can still exit.
 
-    A process whose disk filled must still exit (rerun's own file sink once left its worker
-    thread blocked after ENOSPC): the child is killed after `exit_timeout_s` if not, and its
-    tmpfs unmounted from here."""
+    A process whose disk filled must still exit (rerun's own file sink, which the client no
+    longer uses, left its worker thread and rerun's exit hook blocked after ENOSPC in about one
+    run in three): the child is killed after `exit_timeout_s` if not, and its tmpfs unmounted
+    from here."""
     code = (
         "import json\n"
         "from soak.faults import disk_full\n"
