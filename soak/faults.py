@@ -104,11 +104,12 @@ def client_killed(
         t_kill = time.monotonic()
         proc.kill()
         proc.wait(5.0)
-        e = wait_until(
-            lambda: (s := _arm(emu))["tcp_peer"] is None and s,
-            3.0,
-            "the daemon to see the client go",
-        )
+
+        def gone() -> dict[str, Any] | None:
+            state = _arm(emu)
+            return state if state["tcp_peer"] is None else None
+
+        e = wait_until(gone, 3.0, "the daemon to see the client go")
         out["killed"] = {
             "seconds_to_notice": time.monotonic() - t_kill,
             "modes": sorted(set(e["modes"])),
