@@ -210,10 +210,12 @@ async def test_sweep_on_hardware_with_the_delay_in_the_host(tmp_path: Path) -> N
 @pytest.mark.slow
 async def test_sweep_realtime_with_the_delay_in_the_link(tmp_path: Path) -> None:
     out = tmp_path / "sweep.json"
-    lab_port = free_port()
-    async with emulator_process("--plant", "double-integrator", "--lab-port", str(lab_port)) as ip:
-        argv = ["sweep", "--host", ip, "--lab-port", str(lab_port), "--delay-at", "link"]
+    emu = launch("--plant", "double-integrator")  # the lab on, at the port the launcher chose
+    try:
+        argv = ["sweep", "--host", emu.ip, "--lab-port", str(emu.lab_port), "--delay-at", "link"]
         code = await realtime(*argv, "--no-progress", "--json", str(out))
+    finally:
+        shutdown(emu)
     result = json.loads(out.read_text())
     assert (result["target"], result["delay_at"]) == ("emulator", "link")
     assert_lesson(result)
