@@ -25,7 +25,7 @@ from .experiments.progress import Progress
 from .experiments.report import status, table_stream, write_json
 from .experiments.session import Session
 from .experiments.target import add_connection_options, format_plan, open_session, plan_header
-from .settings import EXIT_USAGE, ConfigError, Parser, declare
+from .settings import EXIT_USAGE, Parser, declare
 from .traces import TraceSink
 
 Runner = Callable[[Session, Callable[..., None], Progress], Awaitable[dict[str, Any]]]
@@ -290,12 +290,7 @@ def hold_until_interrupted() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = parser()
-    try:
-        args = p.parse_args(argv)
-    except ConfigError as exc:  # a refused value: one line, before any connection
-        print(f"{p.prog}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    return report.one_line_errors(p.prog, lambda: _main(p, args))
+    return report.one_line_errors(p.prog, lambda: _main(p, p.parse_args(argv)))
 
 
 def _main(p: argparse.ArgumentParser, args: argparse.Namespace) -> int:

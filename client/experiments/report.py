@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from ..driver import ConnectionLost
-from ..settings import EXIT_USAGE
+from ..settings import EXIT_USAGE, ConfigError
 from .checks import failed, format_failures, format_summary
 from .session import SessionError, Unreachable
 
@@ -81,11 +81,15 @@ def one_line_errors(prog: str, call: Callable[[], int]) -> int:
     """Run an experiment's command; what ends it early is one line on stderr and its status.
 
     Never a traceback for what a person can act on: nothing answered or the controller stopped
-    answering mid-run (3: the session had already held and idled what it could), or a target
-    that cannot do what was asked (2).
+    answering mid-run (3: the session had already held and idled what it could), a setting
+    refused (the command line parsed inside `call`, so before any connection) or a target that
+    cannot do what was asked (2).
     """
     try:
         return call()
+    except ConfigError as exc:  # a refused setting (the command line's included): usage
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except Unreachable as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_UNREACHABLE

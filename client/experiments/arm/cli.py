@@ -13,7 +13,7 @@ from typing import Any
 from ... import rerun_args
 from ...arm.design import Tolerances
 from ...arm.viz import ArmTraceSink
-from ...settings import EXIT_USAGE, ConfigError, Parser, declare
+from ...settings import Parser, declare
 from ..report import exit_status, one_line_errors, status, table_stream, write_json
 from ..session import RefusedOnHardware
 from ..target import add_connection_options, format_plan, open_session, plan_header
@@ -240,13 +240,9 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     p = parser()
-    try:
-        args = p.parse_args(argv)
-    except ConfigError as exc:  # a refused value: one line, before any connection
-        print(f"{p.prog}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
 
     def experiment() -> int:
+        args = p.parse_args(argv)  # a refused value: ConfigError, one line before any connection
         result = asyncio.run(run(args))
         return exit_status(result["experiment"], result, table_stream(args.json))
 
