@@ -267,7 +267,10 @@ class Firmware:
         self.config.set_value(address, value)
         if address in NETWORK:
             self.eeprom[address] = value  # applied at the next boot
-        if address in DESCRIPTION_ADDRESSES:
+        if address in DESCRIPTION_ADDRESSES and self.config.description != previous:
+            # Every driver's configure() writes the end effector; rebuilding two MuJoCo
+            # models for the same body cost milliseconds of the loop and, over thousands of
+            # sessions, fragmented the heap (resident memory crept by ~2 MiB per 1000).
             try:
                 self._description_changed()
             except Exception as exc:  # MuJoCo refuses the body: keep the arm as it was

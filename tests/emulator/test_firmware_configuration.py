@@ -59,3 +59,17 @@ def test_a_poisonous_value_is_refused_and_changes_nothing(arm, case) -> None:  #
     for k in range(50):  # the loop keeps running on finite numbers
         fw.tick(k * 0.002)
     assert np.isfinite(fw.plant.q).all()
+
+
+def test_rewriting_the_same_body_keeps_the_models_a_new_body_rebuilds_them(arm) -> None:  # type: ignore[no-untyped-def]
+    """Every driver's configure() writes the end effector it was given; the models are
+    rebuilt only when the body really changes (a rebuild costs milliseconds of the loop)."""
+    fw = arm.firmware
+    dynamics, model = fw.dynamics, fw.plant.model
+    same = fw.config.desc.end_effector
+    fw.handle_tcp(SetConfigurationRequest(A.END_EFFECTOR, same), 0.0)
+    assert fw.dynamics is dynamics and fw.plant.model is model
+    heavier = replace(same, palm=replace(same.palm, mass=same.palm.mass + 0.1))
+    fw.handle_tcp(SetConfigurationRequest(A.END_EFFECTOR, heavier), 0.0)
+    assert fw.dynamics is not dynamics and fw.plant.model is not model
+    assert fw.config.desc.end_effector == heavier

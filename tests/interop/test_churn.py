@@ -1,7 +1,7 @@
 """Configure/cleanup churn of the vendor driver: the daemon's memory and descriptors stay flat.
 
-The bounded version of the soak's `churn` phase (soak/churn.py): a few hundred sessions
-(about 25 a second on a shared 2-CPU host) against one default daemon, after a warm-up. The
+The bounded version of the soak's `churn` phase (soak/churn.py): a thousand sessions
+(about 100 a second on a shared 2-CPU host) against one default daemon, after a warm-up. The
 fitted slopes are printed. File descriptors must not grow: a socket kept per session would
 add 1000 per 1000 cycles (each sample is the fewest fds over 50 ms, so the last session's
 socket, closed when the daemon next runs, is not counted). Resident memory over a few
@@ -26,17 +26,17 @@ from soak.churn import churn
 
 pytestmark = pytest.mark.interop
 
-CYCLES, WARMUP = 500, 100
+CYCLES, WARMUP = 1000, 300
 RSS_SLOPE_KIB = 3072.0
 """Per 1000 cycles, after the warm-up."""
 FD_SLOPE = 2.0
 
 
 def test_configure_cleanup_churn_leaves_the_daemon_flat(emulator: Emulator) -> None:
-    result = churn(emulator.ip, emulator.process.pid, CYCLES, WARMUP, max_seconds=15.0)
+    result = churn(emulator.ip, emulator.process.pid, CYCLES, WARMUP, max_seconds=20.0)
     print("churn:", result.summary())
     assert result.failed == 0, result.failures
-    assert result.cycles >= 250, f"only {result.cycles} cycles in 15 s"
+    assert result.cycles >= 250, f"only {result.cycles} cycles in 20 s"
     lo, hi = result.fd_range
     assert hi - lo <= 1, f"open fds ranged {lo}–{hi} after the warm-up"
     assert abs(result.fd_slope_per_1000) <= FD_SLOPE
