@@ -117,7 +117,16 @@ MPC_DELAYS_MS = Setting(
 V_MAX = Setting("v_max", float, None, "MPC velocity bound", "rad/s", 0.0, 100.0, lo_open=True)
 
 # arm (the coupled arm's experiments: `arm hover|track|payload|delay|mpc`)
-PAYLOAD_KG = Setting("payload_kg", float, 0.2, "the payload the client is told", "kg", 0.0, 1.5)
+PAYLOAD_KG = Setting(
+    "payload_kg",
+    float,
+    None,
+    "the payload the client is told (emulator: 0.2, the lesson's 200 g, which the lab fits; "
+    "a real arm: required, what its gripper holds)",
+    "kg",
+    0.0,
+    1.5,
+)
 """0 to 1.5 kg: the WidowX AI's rated payload is 1.5 kg."""
 PLANT_PAYLOAD_KG = Setting(
     "plant_payload_kg", float, None, "the payload the lab sets (default: as told)", "kg", 0.0, 1.5

@@ -129,6 +129,7 @@ async def test_lab_experiments_refuse_on_hardware_with_one_line(
     for argv in (
         ["arm", "hover", "--target", "hardware"],
         ["arm", "payload", "--target", "hardware"],
+        ["arm", "track", "--target", "hardware"],  # a real arm's payload must be given
         ["sweep", "--target", "hardware", "--delay-at", "link", "--host", "127.0.0.1"],
     ):
         capsys.readouterr()

@@ -17,7 +17,7 @@ from ...settings import Parser, declare
 from ..report import exit_status, one_line_errors, status, table_stream, write_json
 from ..session import RefusedOnHardware
 from ..target import add_connection_options, format_plan, open_session, plan_header
-from .common import DEFAULT_Q_GOAL, DEFAULT_Q_STAR, ArmSettings, Context
+from .common import DEFAULT_Q_GOAL, DEFAULT_Q_STAR, LESSON_PAYLOAD_KG, ArmSettings, Context
 from .delay import format_delay, run_delay
 from .hover import format_hover, run_hover
 from .mpc import format_mpc, run_arm_mpc
@@ -103,9 +103,7 @@ def arm_options() -> argparse.ArgumentParser:
         help="the joints' mode: effort (the client cancels gravity) or external_effort "
         "(the firmware does)",
     )
-    g.add_argument(
-        "--payload-kg", type=float, default=0.2, help="the payload the client is told, kg"
-    )
+    g.add_argument("--payload-kg", type=float, help="the payload the client is told, kg")
     g.add_argument(
         "--plant-payload-kg", type=float, help="the payload the lab sets, kg (default: as told)"
     )
@@ -168,7 +166,7 @@ def settings_from(args: argparse.Namespace) -> ArmSettings:
     s = ArmSettings(
         rate_hz=args.rate_hz,
         q_star=tuple(args.q_star),
-        payload_kg=args.payload_kg,
+        payload_kg=LESSON_PAYLOAD_KG if args.payload_kg is None else args.payload_kg,
         plant_payload_kg=args.plant_payload_kg,
         mode=args.mode,
         tolerances=Tolerances.of(args.q_tol, args.v_tol, args.a_tol),
@@ -190,11 +188,26 @@ def _progress(enabled: bool) -> Callable[[str], None]:
     return show
 
 
+def _refuse_on_hardware(experiment: str, args: argparse.Namespace) -> None:
+    """What a real arm cannot do: the lab's ops, or guess what its gripper holds (the
+    emulator's lab fits the lesson's 200 g; on a desk the model must be told the truth)."""
+    if experiment not in HARDWARE_CAPABLE:
+        raise RefusedOnHardware(f"arm {experiment} {NEEDS_LAB[experiment]}; a real arm has none")
+    if args.plant_payload_kg is not None:
+        raise RefusedOnHardware("--plant-payload-kg needs the emulator's payload op")
+    if args.payload_kg is None:
+        raise RefusedOnHardware(
+            "on a real arm give the mass its gripper holds: --payload-kg M (0 when empty)"
+        )
+
+
 async def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run one arm experiment as the command line asked; print its table; return the result."""
     experiment = args.arm_experiment
     settings = settings_from(args)
     out = table_stream(args.json)
+    if args.target == "hardware":  # refused before anything connects, a dry run included
+        _refuse_on_hardware(experiment, args)
     if args.dry_run:
         result = {
             **plan_header(args),
@@ -204,16 +217,14 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
         print(format_plan(result), file=out)
         write_json(args.json, result)
         return result
-    if experiment not in HARDWARE_CAPABLE and args.target == "hardware":
-        raise RefusedOnHardware(f"arm {experiment} {NEEDS_LAB[experiment]}; a real arm has none")
     session = await open_session(args)
     assert session.description is not None
     sink = ArmTraceSink(rerun_args.target(args), f"arm-{experiment}", session.description)
     session.on_run_start = sink.begin_run
     progress = _progress(sys.stderr.isatty() and args.json is None)
     try:
-        if session.hardware and args.plant_payload_kg is not None:
-            raise RefusedOnHardware("--plant-payload-kg needs the emulator's payload op")
+        if session.hardware:
+            _refuse_on_hardware(experiment, args)
         ctx = Context(session, settings, sink, progress)
         result = await EXPERIMENTS[experiment](ctx)
         progress("")

@@ -21,6 +21,8 @@ from ...arm.viz import ArmTraceSink
 from ...lab import LabClient
 from ..session import RefusedOnHardware, Session
 
+LESSON_PAYLOAD_KG = 0.2
+"""The lesson's 200 g in the gripper: what the emulator's lab fits unless told otherwise."""
 DEFAULT_Q_STAR = (0.0, 1.0, 1.0, 0.0, 0.0, 0.0)
 """The hover: shoulder and elbow 1 rad (well inside 0..π and 0..3π/4), wrist neutral."""
 DEFAULT_Q_GOAL = (0.5, 1.4, 0.6, 0.4, -0.4, 0.5)
@@ -40,7 +42,7 @@ DELAY_KICK_S = 0.6
 class ArmSettings:
     rate_hz: float = 100.0
     q_star: tuple[float, ...] = DEFAULT_Q_STAR
-    payload_kg: float = 0.2
+    payload_kg: float = LESSON_PAYLOAD_KG
     """What the client is told (its model's payload)."""
     plant_payload_kg: float | None = None
     """What the lab sets on the plant (default: the same as told)."""
