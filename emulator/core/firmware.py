@@ -14,12 +14,10 @@ limits, error states); where the vendor is silent the choice is documented at th
 
 from __future__ import annotations
 
-import math
 import struct
 from collections import deque
 from dataclasses import dataclass, replace
 from ipaddress import IPv4Address
-from operator import itemgetter
 from typing import Any, Protocol
 
 import numpy as np
@@ -42,7 +40,6 @@ from protocol.wire import (
     TcpReply,
     TcpRequest,
     UpdateDefaultEepromRequest,
-    robot_input_size,
 )
 
 from .configuration import (
@@ -55,18 +52,13 @@ from .configuration import (
 )
 from .drives import Drives, JointTables, ModeMasks, plan
 from .faults import Faults
+from .inputs import InputCheck, refusal
 from .plants import NUM_JOINTS, Plant
 from .protection import Thermal, limit_exceeded
 
 A = ConfigurationAddress
 LOG_LINES = 64
 _HEADER = struct.Struct("<BI4xQ")  # error state, output id, padding, timestamp µs
-_INPUT = struct.Struct("<x" + "4x3f" * NUM_JOINTS)
-"""A robot input's 21 floats (the mode bytes and padding are read apart)."""
-INPUT_SIZE = robot_input_size(NUM_JOINTS)
-_USED = {Mode.IDLE: 0, Mode.POSITION: 3, Mode.VELOCITY: 2, Mode.EXTERNAL_EFFORT: 1, Mode.EFFORT: 1}
-"""The floats of its union each mode reads; the rest is don't-care (the vendor driver leaves
-them uninitialised, so they may hold anything, NaN included)."""
 
 
 class Dynamics(Protocol):
@@ -301,11 +293,7 @@ class Firmware:
 
     def _modes_changed(self) -> None:
         """Recompute what the per-datagram check and the loop read of the modes."""
-        modes = self.config.modes
-        self._modes_bytes = bytes(int(m) for m in modes)
-        used = [3 * j + k for j, m in enumerate(modes) for k in range(_USED[m])]
-        self._used: Any = itemgetter(*used) if len(used) > 1 else None
-        self._used_one = used[0] if len(used) == 1 else None
+        self._inputs = InputCheck(self.config.modes)
         effective = self.effective_modes()
         self._mode_array = np.fromiter(effective, dtype=np.intp, count=NUM_JOINTS)
 
@@ -334,19 +322,12 @@ class Firmware:
         """The common datagrams, answered without building an object: a robot input of the
         configured modes with no error latched, or an output request. None: the caller
         decodes it (an error to latch, a malformed datagram) and calls `handle_udp`."""
-        if len(data) == INPUT_SIZE and data[0] == 0:
-            if data[1::16] != self._modes_bytes or self.error_state != ErrorState.NONE:
-                return None
-            values = _INPUT.unpack(data)
-            if self._used is not None:
-                if not math.isfinite(sum(self._used(values))):  # NaN or ±inf: one is enough
-                    return None
-            elif self._used_one is not None and not math.isfinite(values[self._used_one]):
+        if data != b"\x01":
+            values = self._inputs.values(data) if self.error_state == ErrorState.NONE else None
+            if values is None:
                 return None
             self.stats.inputs += 1
             self._pending_values = values
-        elif data != b"\x01":
-            return None
         self.last_input_s = now
         return self.reply()
 
@@ -385,22 +366,11 @@ class Firmware:
         if len(request.joints) != NUM_JOINTS:
             self.stats.rejected_inputs += 1
             return
-        for j, joint in enumerate(request.joints):
-            if joint.mode != self.config.modes[j]:
-                self.stats.rejected_inputs += 1
-                self.raise_error(
-                    ErrorState.ROBOT_INPUT_MODE_MISMATCH,
-                    f"Joint {j} robot input mode {joint.mode.name.lower()} does not match the "
-                    f"configured mode {self.config.modes[j].name.lower()}",
-                )
-                return
-            if not joint.is_finite:
-                self.stats.rejected_inputs += 1
-                self.raise_error(
-                    ErrorState.ROBOT_INPUT_INFINITE,
-                    f"Joint {j} robot input contains NaN or infinite values {joint.used_values}",
-                )
-                return
+        refused = refusal(request, self.config.modes)
+        if refused is not None:
+            self.stats.rejected_inputs += 1
+            self.raise_error(*refused)
+            return
         self._pending_values = tuple(x for joint in request.joints for x in joint.values)
 
     def _take_pending_input(self) -> None:
