@@ -13,7 +13,7 @@ import contextlib
 import socket
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from ipaddress import IPv4Address
 from typing import Any
 
@@ -200,6 +200,17 @@ class ArmDriver:
 
     async def set_modes(self, modes: tuple[Mode, ...]) -> None:
         await self.set(A.MODES, tuple(modes))
+
+    async def set_effort_max(self, joint: int, effort_max: float) -> None:
+        """One joint's effort limit, through the joint-limits configuration.
+
+        The controller clips every effort command at effort_max (for the double integrator,
+        rad/s²), so a loop whose command exceeds it runs clipped at the actuator, as on
+        hardware. The limits are not kept across a reboot: set them after every reset.
+        """
+        limits = list(await self.get(A.JOINT_LIMITS))
+        limits[joint] = replace(limits[joint], effort_max=effort_max)
+        await self.set(A.JOINT_LIMITS, tuple(limits))
 
     async def clear_error(self) -> None:
         await self.set(A.ERROR_STATE, ErrorState.NONE)

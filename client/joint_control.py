@@ -16,6 +16,19 @@ NUM_JOINTS = 7
 
 
 @dataclass
+class PositionHold:
+    """Every joint in position mode at `q` (the stop: the drives brake the arm to a pose)."""
+
+    q: np.ndarray
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, obs: Observation) -> RobotInput:
+        return RobotInput(tuple(JointInput.position_command(float(x)) for x in self.q))
+
+
+@dataclass
 class JointStateFeedback:
     """u = −K (x − x_ref) on one joint, in effort or external_effort mode.
 

@@ -21,7 +21,7 @@ import asyncio
 import contextlib
 import sys
 from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike
 
 from protocol.description import ArmDescription
 from protocol.lab import LAB_PORT, ImpairmentSpec
-from protocol.wire import ConfigurationAddress, ErrorState, JointInput, Mode, RobotInput
+from protocol.wire import ErrorState, Mode, RobotInput
 
 from ..arm.controllers import StateFeedback, VendorPosition
 from ..arm.metrics import ArmRun
@@ -37,9 +37,9 @@ from ..arm.model import InputMode, read_description
 from ..arm.model import N as NJ
 from ..arm.trajectory import Trajectory
 from ..driver import ArmDriver
-from ..joint_control import NUM_JOINTS, CommandFifo, JointStateFeedback, zero_effort
+from ..joint_control import NUM_JOINTS, CommandFifo, JointStateFeedback, PositionHold, zero_effort
 from ..lab import LabClient
-from ..loop import Controller, HostLoop, Observation, Trace
+from ..loop import Controller, HostLoop, Trace
 from ..safety import DEFAULT_BAND_RAD, DEFAULT_VELOCITY_FRACTION, Envelope
 
 TARGETS = ("emulator", "hardware", "auto")
@@ -54,18 +54,6 @@ APPROACH_TRIES = 3
 APPROACH_STEP_RAD = 0.03
 """Largest target step per command in the approach (3 rad/s at 100 Hz; the quintic's peak
 is 1.9 rad/s for the shoulder's 1 rad in 1 s)."""
-
-
-async def set_effort_max(driver: ArmDriver, joint: int, effort_max: float) -> None:
-    """The controller's effort limit of one joint, through the joint-limits configuration.
-
-    The controller clips every effort command at effort_max (for the double integrator,
-    rad/s²), so a loop whose command exceeds it runs clipped at the actuator, as on hardware.
-    The limits are not kept across a reboot: set them after every reset.
-    """
-    limits = list(await driver.get(ConfigurationAddress.JOINT_LIMITS))
-    limits[joint] = replace(limits[joint], effort_max=effort_max)
-    await driver.set(ConfigurationAddress.JOINT_LIMITS, tuple(limits))
 
 
 class SessionError(RuntimeError):
@@ -97,19 +85,6 @@ async def probe_lab(
 def seconds_for(distance_rad: float, speed_rad_s: float, at_least_s: float) -> float:
     """A quintic's duration so that its peak speed (1.875 × distance / T) stays at `speed`."""
     return max(at_least_s, 1.875 * distance_rad / speed_rad_s)
-
-
-@dataclass
-class PositionHold:
-    """Every joint in position mode at `q` (the stop: the drives brake the arm to a pose)."""
-
-    q: np.ndarray
-
-    def reset(self) -> None:
-        pass
-
-    def __call__(self, obs: Observation) -> RobotInput:
-        return RobotInput(tuple(JointInput.position_command(float(x)) for x in self.q))
 
 
 @dataclass
@@ -260,7 +235,7 @@ class Session:
             self.refuse_on_hardware("setting the plant's payload")
         await self.driver.clear_error()
         if self.effort_max is not None:
-            await set_effort_max(self.driver, 0, self.effort_max)
+            await self.driver.set_effort_max(0, self.effort_max)
 
     async def fresh_start(
         self, uplink_delay_ms: float = 0.0, controller: JointStateFeedback | None = None

@@ -11,7 +11,6 @@ import pytest
 
 from client.__main__ import main as client_main
 from client.driver import ArmDriver
-from client.experiments.session import set_effort_max
 from client.lab import LabClient
 from protocol.wire import ConfigurationAddress, JointInput, Mode, RobotInput
 
@@ -36,7 +35,7 @@ async def test_effort_command_beyond_the_configured_limit_is_clipped(emulator) -
         lab_host, lab_port = daemon.lab_address
         async with LabClient(lab_host, lab_port) as lab, ArmDriver(daemon.arms[0].ip) as driver:
             await driver.clear_error()
-            await set_effort_max(driver, 0, 8.0)
+            await driver.set_effort_max(0, 8.0)
             limits = await driver.get(ConfigurationAddress.JOINT_LIMITS)
             assert limits[0].effort_max == 8.0
             await driver.set_modes((Mode.EFFORT,) * 7)
