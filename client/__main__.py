@@ -53,15 +53,16 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--step",
         type=float,
-        help=f"rad (default 0.05; with --arm-joint {ARM_JOINT_STEP:g}: the gentlest gain's "
-        "first torque must break the joint's stiction)",
+        help=f"rad (default 0.05 on the double integrator; on an arm joint {ARM_JOINT_STEP:g}: "
+        "the gentlest gain's first torque must break the joint's stiction)",
     )
     s.add_argument(
         "--arm-joint",
         type=int,
         metavar="J",
         help="an arm's joint J (index) as the lesson's plant (0 = base yaw, 1 = shoulder): "
-        "external_effort, τ = M_jj·u, the other joints held (default: the double integrator)",
+        "external_effort, τ = M_jj·u, the other joints held (default: the double integrator's "
+        "joint on a double-integrator emulator; 0, the base yaw, on the wxai plant or a real arm)",
     )
     s.add_argument(
         "--start-pose",
@@ -140,10 +141,6 @@ def parser() -> argparse.ArgumentParser:
     return declare(p)  # every declared value checked while parsing (client/settings.py)
 
 
-def _default_step(args: argparse.Namespace) -> float:
-    return 0.05 if args.arm_joint is None else ARM_JOINT_STEP
-
-
 def _floats(text: str) -> tuple[float, ...]:
     return tuple(float(x) for x in text.replace(",", " ").split())
 
@@ -172,7 +169,7 @@ def experiment(args: argparse.Namespace) -> tuple[int, Runner, Callable[[dict[st
             R=tuple(args.R),
             q_tol=args.q_tol,
             v_tol=args.v_tol,
-            step=args.step if args.step is not None else _default_step(args),
+            step=args.step,
             rate_hz=args.rate_hz,
             arm_joint=args.arm_joint,
             start_pose=tuple(args.start_pose),

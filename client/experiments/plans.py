@@ -23,10 +23,15 @@ def _run(step: float, seconds: float, rate_hz: float) -> dict[str, Any]:
 def plan(args: argparse.Namespace) -> dict[str, Any]:
     start: dict[str, Any] = {"start_pose_rad": [0.0] * 7}
     if args.experiment == "sweep":
-        step = args.step if args.step is not None else (0.05 if args.arm_joint is None else 0.08)
-        ss = sweep.SweepSettings(
-            R=tuple(args.R), q_tol=args.q_tol, v_tol=args.v_tol, step=step, rate_hz=args.rate_hz
-        )
+        # A dry run connects to nothing: an emulator is taken to be the double integrator.
+        plant = "wxai" if args.target == "hardware" else "double-integrator"
+        ss = sweep.resolved(
+            sweep.SweepSettings(
+                R=tuple(args.R), q_tol=args.q_tol, v_tol=args.v_tol, step=args.step,
+                rate_hz=args.rate_hz, arm_joint=args.arm_joint,
+            ),
+            plant,
+        )  # fmt: skip
         rows = []
         for r in ss.R:
             d = sweep.design(ss, r)
@@ -39,16 +44,16 @@ def plan(args: argparse.Namespace) -> dict[str, Any]:
                 {
                     "R": r,
                     "K": [float(k) for k in d["K"]],
-                    "step": _run(ss.step, ss.step_seconds, ss.rate_hz),
+                    "step": _run(ss.step or 0.0, ss.step_seconds, ss.rate_hz),
                     "delays_ms": delays,
                     "delay_run_seconds": ss.delay_seconds,
                     "critical_delay_ms_analytic": crit,
                 }
             )
-        if args.arm_joint is not None:
+        if ss.arm_joint is not None:
             start = {
                 "start_pose_rad": list(args.start_pose),
-                "arm_joint": args.arm_joint,
+                "arm_joint": ss.arm_joint,
                 "mode": "external_effort on the joint (τ = M_jj·u, M_jj from the controller's "
                 "description), the others held in position mode",
             }

@@ -107,6 +107,8 @@ class Session:
     """Every reason the envelope gave, in order (the JSON reports them)."""
     effort_max: float | None = None
     """Joint 0's effort limit, set after every reset (None: the controller's own)."""
+    plant: str = "wxai"
+    """What the controller drives: the emulator's `--plant` (from its lab), or a real arm."""
     on_run_start: Callable[[], None] | None = None
     """Called as a measured run starts (not an approach): a live trace sink opens its recording."""
     _host_delay_ticks: int = field(default=0, init=False, repr=False)
@@ -162,6 +164,8 @@ class Session:
             safe_speed_rad_s=SAFE_SPEED_RAD_S if chosen == "hardware" else None,
         )
         session.description = await read_description(driver)
+        if lab is not None:
+            session.plant = await _plant(lab, host)
         return session
 
     @property
@@ -478,6 +482,13 @@ async def _clock(lab: LabClient | None, clock: str | None) -> str:
             f"the emulator runs the {status['clock']} clock; pass --clock {status['clock']}"
         )
     return str(status["clock"])
+
+
+async def _plant(lab: LabClient, host: str) -> str:
+    """The plant behind the arm at `host`, as the emulator's lab reports it."""
+    arms = (await lab.status())["arms"]
+    arm = next((a for a in arms if a["ip"] == host), arms[0])
+    return str(arm.get("plant", "wxai"))
 
 
 def _delay_at(target: str, delay_at: str | None) -> str:

@@ -9,7 +9,7 @@ delay in 10 ms steps until the loop diverges, next to the analytic spectral-radi
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -27,6 +27,7 @@ from ..joint_control import NUM_JOINTS
 from ..loop import Trace
 from .checks import Check, as_dicts
 from .joint_model import (
+    ARM_JOINT_STEP,
     DEFAULT_START_POSE,
     FIRMWARE_TICK_S,
     ArmJoint,
@@ -38,6 +39,8 @@ from .metrics import diverged, not_at_rest, step_figures
 from .session import Session, SessionError
 
 LESSON_R = (0.25, 0.015625, 0.0009765625)
+DOUBLE_INTEGRATOR_STEP = 0.05
+"""The lesson's step (rad) on the double integrator."""
 SETTLE_TOL_S = 0.02
 """Measured against modelled settling: two host ticks. The lesson prints settling to the 10 ms
 tick, and in realtime the command takes effect up to a firmware tick after its sample while
@@ -50,14 +53,16 @@ class SweepSettings:
     R: tuple[float, ...] = LESSON_R
     q_tol: float = 0.05
     v_tol: float = 1.0
-    step: float = 0.05
+    step: float | None = None
+    """rad; None: 0.05 on the double integrator, ARM_JOINT_STEP on an arm joint."""
     rate_hz: float = 100.0
     step_seconds: float = 3.0
     delay_seconds: float = 8.0
     delay_step_ms: float = 10.0
     max_delay_ms: float = 300.0
     arm_joint: int | None = None
-    """None: the double integrator's joint 0. J: arm joint J as the lesson's plant."""
+    """J: arm joint J as the lesson's plant. None: the double integrator's joint 0 on a
+    double-integrator emulator, else (the wxai plant, a real arm) the base yaw, joint 0."""
     start_pose: tuple[float, ...] = DEFAULT_START_POSE
     """--arm-joint: where the arm starts and the other joints are held (6 joints + gripper)."""
     payload_kg: float = 0.0
@@ -90,6 +95,9 @@ async def run_sweep(
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     rows = []
+    settings = resolved(settings, session.plant)
+    step = settings.step
+    assert step is not None
     arm = _arm_joint(session, settings)
     joint = 0 if arm is None else arm.joint
     start = 0.0 if arm is None else float(arm.pose[joint])
@@ -99,7 +107,7 @@ async def run_sweep(
 
     async def step_response(K: np.ndarray, steps: int, delay_ms: float = 0.0) -> Trace:
         return await session.step_response(
-            K, settings.step, steps, uplink_delay_ms=delay_ms, **on_joint
+            K, step, steps, uplink_delay_ms=delay_ms, **on_joint
         )
 
     for r in settings.R:
@@ -112,11 +120,11 @@ async def run_sweep(
         if on_trace:
             on_trace(f"R={r:g}/step", trace)
         figures = step_figures(
-            trace, settings.step, joint, start, None if arm is None else arm.inertia
+            trace, step, joint, start, None if arm is None else arm.inertia
         )
         extra: dict[str, Any] = {}
         tick = 0.0 if session.virtual else FIRMWARE_TICK_S
-        model = predicted(K, 1.0 / settings.rate_hz, tick, settings.step, settings.step_seconds)
+        model = predicted(K, 1.0 / settings.rate_hz, tick, step, settings.step_seconds)
         if arm is None:
             extra["model_settle_s"] = model["settle_s"]
         else:
@@ -124,7 +132,7 @@ async def run_sweep(
                 **model,
                 "dead_band_mrad": 1e3 * arm.stiction_nm / (float(K[0]) * arm.inertia),
             }
-            extra["leftovers"] = leftovers(trace, joint, arm.pose, start + settings.step)
+            extra["leftovers"] = leftovers(trace, joint, arm.pose, start + step)
         timing = _timing(trace)
         critical = None
         delay_ms = settings.delay_step_ms
@@ -135,9 +143,9 @@ async def run_sweep(
             trace = await step_response(K, steps, delay_ms)
             timing = _timing(trace, timing)
             if (
-                diverged(trace, settings.step, joint, start)
+                diverged(trace, step, joint, start)
                 if arm is None
-                else not_at_rest(trace, settings.step, joint, start)
+                else not_at_rest(trace, step, joint, start)
             ):
                 critical = delay_ms
                 if on_trace:
@@ -165,7 +173,7 @@ async def run_sweep(
         "delay_at": session.delay_at,
         "clock": session.clock,
         "rate_hz": settings.rate_hz,
-        "step_rad": settings.step,
+        "step_rad": step,
         "Q": np.diag([1 / settings.q_tol**2, 1 / settings.v_tol**2]).tolist(),
         "rows": rows,
         **({} if arm is None else {"arm_joint": arm.as_dict()}),
@@ -202,6 +210,18 @@ def checks(rows: list[dict[str, Any]], settings: SweepSettings) -> list[Check]:
                 Check.near(name, row["critical_delay_ms"], analytic, settings.delay_step_ms, "ms")
             )
     return out
+
+
+def resolved(settings: SweepSettings, plant: str) -> SweepSettings:
+    """The joint and step the sweep runs on: an arm's joint is not a double integrator, so
+    without --arm-joint an arm (real, or the emulator's wxai plant) sweeps its base yaw."""
+    joint = settings.arm_joint
+    if joint is None and plant != "double-integrator":
+        joint = 0
+    step = settings.step
+    if step is None:
+        step = DOUBLE_INTEGRATOR_STEP if joint is None else ARM_JOINT_STEP
+    return replace(settings, arm_joint=joint, step=step)
 
 
 def _arm_joint(session: Session, settings: SweepSettings) -> ArmJoint | None:

@@ -293,6 +293,7 @@ class ArmCore:
         return {
             "index": self.index,
             "ip": self.ip,
+            "plant": fw.plant.kind,
             "modes": [m.name.lower() for m in fw.config.modes],
             "effective_modes": [Mode(int(m)).name.lower() for m in fw.effective_modes()],
             "error_state": fw.error_state.name.lower(),

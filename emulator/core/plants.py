@@ -19,6 +19,8 @@ NUM_JOINTS = 7
 class Plant(Protocol):
     """Seven wire joints: six arm joints then the gripper (m, N)."""
 
+    kind: str
+    """The `--plant` name it was built for (the lab's status reports it)."""
     q: np.ndarray
     qd: np.ndarray
     external: np.ndarray
@@ -41,6 +43,8 @@ class DoubleIntegratorPlant:
 
     This is the lesson's plant; at 100 Hz it gives A = [[1, .01], [0, 1]], B = [5e-5, .01].
     """
+
+    kind = "double-integrator"
 
     def __init__(self, q0: np.ndarray | None = None) -> None:
         self.q = np.zeros(NUM_JOINTS)
@@ -86,6 +90,8 @@ class MujocoPlant:
     Built from the description the controller currently holds (`rebuild` keeps the state), so
     writing links, joints or an end effector over the wire changes the physics too.
     """
+
+    kind = "wxai"
 
     def __init__(
         self,

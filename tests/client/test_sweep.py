@@ -9,6 +9,8 @@ import pytest
 
 from client.__main__ import main as client_main
 from client.control import dlqr
+from client.experiments.joint_model import ARM_JOINT_STEP
+from client.experiments.sweep import DOUBLE_INTEGRATOR_STEP, SweepSettings, resolved
 
 LESSON = {  # R: (K, settle_s, peak_u, critical_delay_ms), as printed in the lesson
     0.25: ((38.2, 8.9), 1.05, 1.9, 120),
@@ -67,3 +69,15 @@ def test_gains_agree_with_python_control() -> None:
         K2, P2, _ = control.dlqr(A, B, Q, np.array([[r]]))
         np.testing.assert_allclose(K, K2, rtol=0, atol=1e-9)
         np.testing.assert_allclose(P, P2, rtol=1e-9)
+
+
+def test_without_arm_joint_an_arm_sweeps_its_base_yaw_and_the_double_integrator_joint_0() -> None:
+    """An arm's joint is not a double integrator: on the wxai plant or a real arm the sweep
+    runs --arm-joint 0 (and its step), so `inerve-emulator & inerve-client sweep` works."""
+    plain = SweepSettings()
+    di = resolved(plain, "double-integrator")
+    assert (di.arm_joint, di.step) == (None, DOUBLE_INTEGRATOR_STEP)
+    arm = resolved(plain, "wxai")
+    assert (arm.arm_joint, arm.step) == (0, ARM_JOINT_STEP)
+    asked = resolved(SweepSettings(arm_joint=1, step=0.1), "wxai")
+    assert (asked.arm_joint, asked.step) == (1, 0.1)

@@ -48,3 +48,10 @@ async def test_arms_are_independent() -> None:
     assert [a["faults"]["stuck"] for a in status] == [[], [], [0]]
     assert len({a["endpoint"][1] for a in status}) == 3, "one driver endpoint per arm"
     assert [a["firmware"]["ticks"] for a in status] == [253] * 3, "one clock ticks every arm"
+
+
+@pytest.mark.parametrize("plant", ["double-integrator", "wxai"])
+async def test_the_status_says_which_plant_each_arm_drives(plant: str) -> None:
+    """The client reads it to know whether joint 0 is the lesson's double integrator."""
+    async with daemon("--plant", plant, "--clock", "virtual") as d, LabClient(*address(d)) as lab:
+        assert [arm["plant"] for arm in (await lab.status())["arms"]] == [plant]
