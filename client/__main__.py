@@ -61,8 +61,8 @@ def parser() -> argparse.ArgumentParser:
         type=int,
         metavar="J",
         help="an arm's joint J (index) as the lesson's plant (0 = base yaw, 1 = shoulder): "
-        "external_effort, τ = M_jj·u, the other joints held (default: the double integrator's "
-        "joint on a double-integrator emulator; 0, the base yaw, on the wxai plant or a real arm)",
+        "external_effort, τ = M_jj·u, the other joints held (default: joint 0 as the double "
+        "integrator; on the emulator's wxai plant, 0 as an arm joint; on a real arm give it)",
     )
     s.add_argument(
         "--start-pose",

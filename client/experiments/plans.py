@@ -23,14 +23,13 @@ def _run(step: float, seconds: float, rate_hz: float) -> dict[str, Any]:
 def plan(args: argparse.Namespace) -> dict[str, Any]:
     start: dict[str, Any] = {"start_pose_rad": [0.0] * 7}
     if args.experiment == "sweep":
-        # A dry run connects to nothing: an emulator is taken to be the double integrator.
-        plant = "wxai" if args.target == "hardware" else "double-integrator"
+        # A dry run connects to nothing, so it cannot ask which plant an emulator runs.
         ss = sweep.resolved(
             sweep.SweepSettings(
                 R=tuple(args.R), q_tol=args.q_tol, v_tol=args.v_tol, step=args.step,
                 rate_hz=args.rate_hz, arm_joint=args.arm_joint,
             ),
-            plant,
+            None,
         )  # fmt: skip
         rows = []
         for r in ss.R:

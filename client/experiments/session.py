@@ -107,8 +107,9 @@ class Session:
     """Every reason the envelope gave, in order (the JSON reports them)."""
     effort_max: float | None = None
     """Joint 0's effort limit, set after every reset (None: the controller's own)."""
-    plant: str = "wxai"
-    """What the controller drives: the emulator's `--plant` (from its lab), or a real arm."""
+    plant: str | None = None
+    """The emulator's `--plant`, from its lab; None on hardware, where nothing says (a real
+    arm, or a lab-less emulator of either plant)."""
     on_run_start: Callable[[], None] | None = None
     """Called as a measured run starts (not an approach): a live trace sink opens its recording."""
     _host_delay_ticks: int = field(default=0, init=False, repr=False)

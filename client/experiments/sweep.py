@@ -61,8 +61,8 @@ class SweepSettings:
     delay_step_ms: float = 10.0
     max_delay_ms: float = 300.0
     arm_joint: int | None = None
-    """J: arm joint J as the lesson's plant. None: the double integrator's joint 0 on a
-    double-integrator emulator, else (the wxai plant, a real arm) the base yaw, joint 0."""
+    """J: arm joint J as the lesson's plant. None: joint 0 as a double integrator, except on
+    the emulator's wxai plant, where it means the base yaw as an arm joint (`resolved`)."""
     start_pose: tuple[float, ...] = DEFAULT_START_POSE
     """--arm-joint: where the arm starts and the other joints are held (6 joints + gripper)."""
     payload_kg: float = 0.0
@@ -106,9 +106,7 @@ async def run_sweep(
         on_joint = {"joint": arm.joint, "inertia": arm.inertia, "hold": arm.pose}
 
     async def step_response(K: np.ndarray, steps: int, delay_ms: float = 0.0) -> Trace:
-        return await session.step_response(
-            K, step, steps, uplink_delay_ms=delay_ms, **on_joint
-        )
+        return await session.step_response(K, step, steps, uplink_delay_ms=delay_ms, **on_joint)
 
     for r in settings.R:
         d = design(settings, r)
@@ -119,9 +117,7 @@ async def run_sweep(
         trace = await step_response(K, steps)
         if on_trace:
             on_trace(f"R={r:g}/step", trace)
-        figures = step_figures(
-            trace, step, joint, start, None if arm is None else arm.inertia
-        )
+        figures = step_figures(trace, step, joint, start, None if arm is None else arm.inertia)
         extra: dict[str, Any] = {}
         tick = 0.0 if session.virtual else FIRMWARE_TICK_S
         model = predicted(K, 1.0 / settings.rate_hz, tick, step, settings.step_seconds)
@@ -212,11 +208,12 @@ def checks(rows: list[dict[str, Any]], settings: SweepSettings) -> list[Check]:
     return out
 
 
-def resolved(settings: SweepSettings, plant: str) -> SweepSettings:
+def resolved(settings: SweepSettings, plant: str | None) -> SweepSettings:
     """The joint and step the sweep runs on: an arm's joint is not a double integrator, so
-    without --arm-joint an arm (real, or the emulator's wxai plant) sweeps its base yaw."""
+    without --arm-joint the emulator's wxai plant sweeps its base yaw. On hardware (`plant`
+    None) nothing tells an arm from a lab-less double integrator: --arm-joint says which."""
     joint = settings.arm_joint
-    if joint is None and plant != "double-integrator":
+    if joint is None and plant == "wxai":
         joint = 0
     step = settings.step
     if step is None:

@@ -73,11 +73,13 @@ def test_gains_agree_with_python_control() -> None:
 
 def test_without_arm_joint_an_arm_sweeps_its_base_yaw_and_the_double_integrator_joint_0() -> None:
     """An arm's joint is not a double integrator: on the wxai plant or a real arm the sweep
-    runs --arm-joint 0 (and its step), so `inerve-emulator & inerve-client sweep` works."""
+    runs --arm-joint 0 (and its step), so `inerve-emulator & inerve-client sweep` works; on
+    hardware nothing says, and a lab-less double integrator must still run the lesson."""
     plain = SweepSettings()
     di = resolved(plain, "double-integrator")
     assert (di.arm_joint, di.step) == (None, DOUBLE_INTEGRATOR_STEP)
     arm = resolved(plain, "wxai")
     assert (arm.arm_joint, arm.step) == (0, ARM_JOINT_STEP)
+    assert resolved(plain, None).arm_joint is None
     asked = resolved(SweepSettings(arm_joint=1, step=0.1), "wxai")
     assert (asked.arm_joint, asked.step) == (1, 0.1)
