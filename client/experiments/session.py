@@ -17,7 +17,6 @@ ends (`close`, also after Ctrl-C or any exception) in a hold followed by idle.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import sys
 from collections.abc import Awaitable, Callable, Sequence
@@ -41,11 +40,19 @@ from ..joint_control import NUM_JOINTS, CommandFifo, JointStateFeedback, Positio
 from ..lab import LabClient
 from ..loop import Controller, HostLoop, Trace
 from ..safety import DEFAULT_BAND_RAD, DEFAULT_VELOCITY_FRACTION, Envelope
+from .targeting import (
+    TARGETS,
+    RefusedOnHardware,
+    SessionError,
+    Unreachable,
+    clock_for,
+    delay_placement,
+    plant_of,
+    probe_lab,
+)
 
-TARGETS = ("emulator", "hardware", "auto")
-DELAY_AT = ("host", "link")
-LAB_PROBE_S = 0.5
-"""`auto`: how long the lab has to answer before the target is taken to be a real arm."""
+__all__ = ["RefusedOnHardware", "Session", "SessionError", "Unreachable"]
+
 SAFE_SPEED_RAD_S = 0.5
 """Hardware: the start-pose move's peak joint speed (a quintic peaks at 1.875 × mean speed)."""
 HOLD_S = 0.5
@@ -54,32 +61,6 @@ APPROACH_TRIES = 3
 APPROACH_STEP_RAD = 0.03
 """Largest target step per command in the approach (3 rad/s at 100 Hz; the quintic's peak
 is 1.9 rad/s for the shoulder's 1 rad in 1 s)."""
-
-
-class SessionError(RuntimeError):
-    """The session cannot be opened as asked (target, clock, delay placement)."""
-
-
-class Unreachable(SessionError):
-    """No controller (or, for the emulator, no lab) answered where the session was pointed."""
-
-
-class RefusedOnHardware(SessionError):
-    """The experiment needs an emulator-only op (reset, payload, disturbance, link delay)."""
-
-
-async def probe_lab(
-    host: str, port: int, token: str | None, timeout_s: float = LAB_PROBE_S
-) -> LabClient | None:
-    """The emulator's lab if it answers a status request within `timeout_s`, else None."""
-    lab = LabClient(host, port, token=token)
-    try:
-        await asyncio.wait_for(lab.connect(), timeout_s)
-        await asyncio.wait_for(lab.status(), timeout_s)
-    except (OSError, asyncio.TimeoutError, RuntimeError):
-        await lab.close()
-        return None
-    return lab
 
 
 def seconds_for(distance_rad: float, speed_rad_s: float, at_least_s: float) -> float:
@@ -144,8 +125,9 @@ class Session:
                 )
         chosen = "emulator" if lab is not None else "hardware"
         try:
-            clock = await _clock(lab, clock)
-            delay_at = _delay_at(chosen, delay_at)
+            status = None if lab is None else await lab.status()
+            clock = clock_for(status, clock)
+            delay_at = delay_placement(chosen, delay_at)
             driver = ArmDriver(host)
             await driver.connect(clear_error=True)
         except BaseException:
@@ -163,10 +145,9 @@ class Session:
             velocity_fraction=velocity_fraction,
             envelope_on=envelope,
             safe_speed_rad_s=SAFE_SPEED_RAD_S if chosen == "hardware" else None,
+            plant=None if status is None else plant_of(status, host),
         )
         session.description = await read_description(driver)
-        if lab is not None:
-            session.plant = await _plant(lab, host)
         return session
 
     @property
@@ -469,34 +450,3 @@ class Session:
                 break
         await self._after(joined)
         return ArmRun.of(name, joined, controller.record)
-
-
-async def _clock(lab: LabClient | None, clock: str | None) -> str:
-    """The clock to run on: the emulator's own (checked against `clock`), or realtime."""
-    if lab is None:
-        if clock == "virtual":
-            raise SessionError("a real arm has no virtual clock; use --clock realtime")
-        return "realtime"
-    status = await lab.status()
-    if clock is not None and status["clock"] != clock:
-        raise SessionError(
-            f"the emulator runs the {status['clock']} clock; pass --clock {status['clock']}"
-        )
-    return str(status["clock"])
-
-
-async def _plant(lab: LabClient, host: str) -> str:
-    """The plant behind the arm at `host`, as the emulator's lab reports it."""
-    arms = (await lab.status())["arms"]
-    arm = next((a for a in arms if a["ip"] == host), arms[0])
-    return str(arm.get("plant", "wxai"))
-
-
-def _delay_at(target: str, delay_at: str | None) -> str:
-    if delay_at is None:
-        return "host" if target == "hardware" else "link"
-    if delay_at not in DELAY_AT:
-        raise SessionError(f"unknown delay placement {delay_at!r} (host or link)")
-    if target == "hardware" and delay_at == "link":
-        raise RefusedOnHardware("--delay-at link needs the emulator's uplink; use --delay-at host")
-    return delay_at

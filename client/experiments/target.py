@@ -16,7 +16,8 @@ from protocol.lab import LAB_PORT
 
 from ..driver import ConnectionLost
 from ..safety import DEFAULT_BAND_RAD, DEFAULT_VELOCITY_FRACTION
-from .session import DELAY_AT, SAFE_SPEED_RAD_S, TARGETS, Session, SessionError, Unreachable
+from .session import SAFE_SPEED_RAD_S, Session
+from .targeting import DELAY_AT, TARGETS, SessionError, Unreachable
 
 
 def add_connection_options(p: argparse.ArgumentParser) -> None:

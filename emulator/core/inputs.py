@@ -15,7 +15,8 @@ from typing import Any
 
 from protocol.wire import ErrorState, Mode, RobotInput, robot_input_size
 
-NUM_JOINTS = 7
+from .plants import NUM_JOINTS
+
 INPUT_SIZE = robot_input_size(NUM_JOINTS)
 _FLOATS = struct.Struct("<x" + "4x3f" * NUM_JOINTS)
 """A robot input's 21 floats (the mode bytes and padding are read apart)."""
