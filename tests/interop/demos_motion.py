@@ -417,23 +417,26 @@ def gravity_compensation_partial(
     factor = 0.5
     driver.set_all_modes(ta.Mode.effort)
     mark("released")
-    sent, loops, heights = [], 0, []
+    sent, loops, heights, last = [], 0, [], None
     t0 = time.monotonic()
     end = t0 + seconds
     try:
         while time.monotonic() < end:
-            r = driver.get_robot_output()
-            efforts = np.array(r.joint.all.compensation_efforts) * factor
+            last = driver.get_robot_output()
+            efforts = np.array(last.joint.all.compensation_efforts) * factor
             driver.set_all_efforts(efforts, goal_time=0.0, blocking=False)
             sent = _floats(efforts)
-            heights.append(float(r.cartesian.positions[2]))
+            heights.append(float(last.cartesian.positions[2]))
             loops += 1
     except RuntimeError as exc:  # sank into a joint limit: the controller latched an error
         return {"q0": q0, "error": str(exc), "seconds": time.monotonic() - t0, "loops": loops}
     mark("stopped")
-    out = {"q0": q0, "q1": _floats(driver.get_all_positions()), "sent": sent, "loops": loops}
+    # Read from the loop's last output: the arm keeps falling after the loop, as the demo's
+    # does after Ctrl-C, and a further request could meet an error latched since.
+    assert last is not None
+    out = {"q0": q0, "q1": _floats(last.joint.all.positions), "sent": sent, "loops": loops}
     out["tool_z"] = [heights[0], heights[-1]]
-    out["compensation"] = _floats(driver.get_all_compensation_efforts())
+    out["compensation"] = _floats(last.joint.all.compensation_efforts)
     out["seconds"] = time.monotonic() - t0
     driver.cleanup()
     return out

@@ -370,17 +370,19 @@ def test_gravity_compensation(two: Emulator) -> None:
 def test_gravity_compensation_partial(one: Emulator) -> None:
     """Half the gravity compensation: half of gravity is left, so the arm sinks (the tool's
     height, from the driver's robot output, drops). The replay places the arm at POSE
-    (home balances the upper arm upright: when it tips is chance) and runs the loop 0.4 s,
-    before the falling shoulder reaches its velocity limit (about 0.6 s from home)."""
-    obs = mot.gravity_compensation_partial([one.ip], seconds=0.4, pose=POSE)
+    (home balances the upper arm upright: when it tips is chance) and runs the loop 0.2 s.
+    The arm falls at about half of g: 0.44 m in 0.4 s, when the wrist (joint 3) is within
+    10 % of its 9.42 rad/s velocity limit, and a slow host that ran the loop a few
+    milliseconds longer latched "Joint 3 velocity limit exceeded"; at 0.2 s it is at half."""
+    obs = mot.gravity_compensation_partial([one.ip], seconds=0.2, pose=POSE)
     assert "error" not in obs, obs.get("error")
     z0, z1 = obs["tool_z"]
     moved = max(abs(a - b) for a, b in zip(obs["q1"][:6], obs["q0"][:6], strict=True))
     print(f"partial: the tool sank {z0 - z1:+.3f} m, joints moved up to {moved:.3f} rad")
-    # Full compensation holds within microradians (test_gravity_compensation); with half,
-    # the sink in 0.4 s varied from 15 to 140 mm over runs, so only a sink is asserted.
-    assert z1 < z0 - 0.005
-    assert moved > 0.01
+    # Full compensation holds within microradians (test_gravity_compensation); with half the
+    # tool sinks centimetres in 0.2 s.
+    assert z1 < z0 - 0.02
+    assert moved > 0.05
 
 
 def test_teleoperation(two: Emulator) -> None:
