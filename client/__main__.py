@@ -20,7 +20,6 @@ from . import rerun_args
 from .experiments import arm as arm_experiments
 from .experiments import augmented, bryson, latency, mpc, plans, report, sweep
 from .experiments.joint_model import ARM_JOINT_STEP, DEFAULT_START_POSE
-from .experiments.lesson import LESSON_TOLERANCES
 from .experiments.progress import Progress
 from .experiments.report import status, table_stream, write_json
 from .experiments.session import Session
@@ -48,8 +47,8 @@ def parser() -> argparse.ArgumentParser:
         "sweep", parents=[common], help="the Q/R sweep table", description="the Q/R sweep table"
     )
     s.add_argument("--R", type=float, nargs="+", default=list(sweep.LESSON_R))
-    s.add_argument("--q-tol", type=float, default=LESSON_TOLERANCES[0])
-    s.add_argument("--v-tol", type=float, default=LESSON_TOLERANCES[1])
+    s.add_argument("--q-tol", type=float)
+    s.add_argument("--v-tol", type=float)
     s.add_argument(
         "--step",
         type=float,
@@ -66,13 +65,11 @@ def parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--start-pose",
-        type=_floats,
+        type=str,
         default=DEFAULT_START_POSE,
         help="--arm-joint: the pose the arm starts in and is held at, 7 values in rad",
     )
-    s.add_argument(
-        "--payload-kg", type=float, default=0.0, help="--arm-joint: the payload fitted (M_jj), kg"
-    )
+    s.add_argument("--payload-kg", type=float)
     s.add_argument(
         "--settle-max-s",
         type=float,
@@ -82,7 +79,6 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--settle-tol-s",
         type=float,
-        default=sweep.SETTLE_TOL_S,
         metavar="S",
         help="check: ... and within this of the linear model's settling time, s "
         "(double integrator only)",
@@ -94,9 +90,9 @@ def parser() -> argparse.ArgumentParser:
         help="naive Bryson vs delay-augmented LQR at a delay",
         description="naive Bryson vs delay-augmented LQR at a delay",
     )
-    a.add_argument("--delay-ms", type=float, default=80.0, help="uplink delay (whole ticks)")
+    a.add_argument("--delay-ms", type=float, help="uplink delay (whole ticks)")
     _tolerances(a)
-    a.add_argument("--step", type=float, default=0.05, help="position step from rest, rad")
+    a.add_argument("--step", type=float, help="position step from rest")
 
     lat = sub.add_parser(
         "latency",
@@ -104,7 +100,7 @@ def parser() -> argparse.ArgumentParser:
         help="RTT histogram, loss, implications",
         description="RTT histogram, loss, implications",
     )
-    lat.add_argument("--seconds", type=float, default=10.0, help="probe duration, s")
+    lat.add_argument("--seconds", type=float, help="probe duration")
     lat.add_argument(
         "--resolution-ms",
         type=float,
@@ -119,15 +115,15 @@ def parser() -> argparse.ArgumentParser:
         description="Bryson's rule, the design, checkpoints",
     )
     _tolerances(b)
-    b.add_argument("--step", type=float, default=0.05, help="position step from rest, rad")
+    b.add_argument("--step", type=float, help="position step from rest")
     m = sub.add_parser(
         "mpc",
         parents=[common],
         help="clipped LQR vs constrained MPC, delays",
         description="clipped LQR vs constrained MPC, delays",
     )
-    m.add_argument("--u-max", type=float, default=8.0, help="actuator effort limit, rad/s²")
-    m.add_argument("--horizon", type=int, default=40, help="MPC horizon N, host ticks")
+    m.add_argument("--u-max", type=float, help="actuator effort limit")
+    m.add_argument("--horizon", type=int, help="MPC horizon N, host ticks")
     m.add_argument(
         "--delay-ms",
         type=float,
@@ -136,20 +132,15 @@ def parser() -> argparse.ArgumentParser:
         help="uplink delays of the delayed rows, ms (whole host ticks)",
     )
     m.add_argument("--v-max", type=float, help="optional MPC velocity bound, rad/s (default: none)")
-    m.add_argument("--step", type=float, default=0.05, help="position step from rest, rad")
+    m.add_argument("--step", type=float, help="position step from rest")
     arm_experiments.add_parser(sub, [common])
     return declare(p)  # every declared value checked while parsing (client/settings.py)
 
 
-def _floats(text: str) -> tuple[float, ...]:
-    return tuple(float(x) for x in text.replace(",", " ").split())
-
-
 def _tolerances(p: argparse.ArgumentParser) -> None:
-    q, v, u = LESSON_TOLERANCES
-    p.add_argument("--q-tol", type=float, default=q, help="position tolerance, rad")
-    p.add_argument("--v-tol", type=float, default=v, help="velocity tolerance, rad/s")
-    p.add_argument("--u-tol", type=float, default=u, help="command tolerance, rad/s²")
+    p.add_argument("--q-tol", type=float, help="position tolerance")
+    p.add_argument("--v-tol", type=float, help="velocity tolerance")
+    p.add_argument("--u-tol", type=float, help="command tolerance")
 
 
 def _sweep_units(settings: sweep.SweepSettings) -> int:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 
 from protocol.description import standard_wxai_v0
 from protocol.lab import LAB_PORT as DEFAULT_LAB_PORT
@@ -115,6 +116,11 @@ MPC_DELAYS_MS = Setting(
     10_000.0,
 )
 V_MAX = Setting("v_max", float, None, "MPC velocity bound", "rad/s", 0.0, 100.0, lo_open=True)
+ARM_JOINT = Setting("arm_joint", int, None, "the arm joint the sweep drives", "", 0, 5)
+"""0..5: the arm's six joints (the gripper is not a lesson's plant)."""
+SWEEP_PAYLOAD_KG = Setting(
+    "payload_kg", float, 0.0, "--arm-joint: the payload fitted (M_jj)", "kg", 0.0, 1.5
+)
 
 # arm (the coupled arm's experiments: `arm hover|track|payload|delay|mpc`)
 PAYLOAD_KG = Setting(
@@ -143,10 +149,11 @@ DELAY_STEP_MS = Setting(
     "delay_step_ms", float, 10.0, "the delay's increment", "ms", 0.0, 10_000.0, lo_open=True
 )
 
+_SWEEP = (R, Q_TOL, V_TOL, SWEEP_STEP, SETTLE_MAX_S, SETTLE_TOL_S, ARM_JOINT, SWEEP_PAYLOAD_KG)
 COMMON = {s.name: s for s in (RATE_HZ, LAB_PORT)}
 """Options every experiment shares (the arm experiments too)."""
 EXPERIMENTS: dict[str, dict[str, Setting]] = {
-    "sweep": {s.name: s for s in (R, Q_TOL, V_TOL, SWEEP_STEP, SETTLE_MAX_S, SETTLE_TOL_S)},
+    "sweep": {s.name: s for s in _SWEEP},
     "augmented": {s.name: s for s in (DELAY_MS, Q_TOL, V_TOL, U_TOL, STEP)},
     "latency": {s.name: s for s in (SECONDS, RESOLUTION_MS)},
     "bryson": {s.name: s for s in (Q_TOL, V_TOL, U_TOL, STEP)},
@@ -162,15 +169,13 @@ EXPERIMENTS |= {
     "arm mpc": {s.name: s for s in _ARM},
 }
 """Keyed by the words that pick the experiment on the command line (`arm track`)."""
-POSES = {"q_star": "hover pose", "q_goal": "the move's goal pose"}
-"""The arm's 6-joint poses: six finite numbers, each within its joint's range."""
 
 
 def declare(
     parser: argparse.ArgumentParser, words: tuple[str, ...] = ()
 ) -> argparse.ArgumentParser:
-    """`parser` with each declared flag's `type=` replaced by its declaration's check, and every
-    flag's help saying its unit (from the declaration) and its default.
+    """`parser` with each declared flag's `type=` replaced by its declaration's check, its
+    default by the declaration's, and every flag's help saying its unit and its default.
 
     The flags stay where `client.__main__` defines them; only their conversion changes, so
     an experiment added there without a declaration keeps argparse's own conversion. The
@@ -188,8 +193,10 @@ def _declare(
         setting = settings.get(action.dest)
         if setting is not None and action.type is not None:
             action.type = setting.argtype()
+            if setting.default is not None:  # the declaration's default, not one of its own
+                action.default = setting.default
         elif action.dest in POSES:
-            action.type = pose
+            action.type = POSES[action.dest]
         if action.option_strings and action.help != argparse.SUPPRESS:
             action.help = _help(action, setting)
         if isinstance(action, argparse._SubParsersAction):
@@ -198,11 +205,11 @@ def _declare(
                 _declare(sub, {**COMMON, **EXPERIMENTS.get(" ".join(path), {})}, path)
 
 
-def pose(text: str) -> tuple[float, ...]:
-    """An argparse `type=` for a 6-joint pose ("0 1 1 0 0 0" or "0,1,1,0,0,0"), each joint
-    within the range the WidowX AI's description gives it."""
-    limits = standard_wxai_v0().joint_limits[:6]
-    allowed = "six finite numbers, rad, each within its joint's range: " + ", ".join(
+def pose(text: str, joints: int = 6) -> tuple[float, ...]:
+    """An argparse `type=` for a pose of the first `joints` joints ("0 1 1 0 0 0" or
+    "0,1,1,0,0,0"), each within the range the WidowX AI's description gives it."""
+    limits = standard_wxai_v0().joint_limits[:joints]
+    allowed = f"{len(limits)} finite numbers, each within its joint's range: " + ", ".join(
         f"[{lim.position_min:.3g}, {lim.position_max:.3g}]" for lim in limits
     )
     try:
@@ -218,6 +225,20 @@ def pose(text: str) -> tuple[float, ...]:
     return values
 
 
+def _start_pose(text: str) -> tuple[float, ...]:
+    """sweep --start-pose: the six arm joints and the gripper."""
+    return pose(text, 7)
+
+
+POSES: dict[str, Callable[[str], tuple[float, ...]]] = {
+    "q_star": pose,
+    "q_goal": pose,
+    "start_pose": _start_pose,
+}
+"""The poses a flag takes, by its destination: the arm experiments' six joints, the sweep's
+seven (the gripper too), each a finite number within its joint's range."""
+
+
 def _help(action: argparse.Action, setting: Setting | None) -> str:
     """The flag's help, completed: a declared flag without one gets its declaration's (what it
     is and what it takes, unit included); every flag with a default says it."""
@@ -228,7 +249,7 @@ def _help(action: argparse.Action, setting: Setting | None) -> str:
         elif setting.unit and setting.unit not in text:
             text = f"{text}, {setting.unit}"
     default = action.default
-    if default in (None, False, argparse.SUPPRESS) or "default" in text:
+    if default is None or default is False or default is argparse.SUPPRESS or "default" in text:
         return text
     if isinstance(default, list | tuple):
         shown = " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in default)

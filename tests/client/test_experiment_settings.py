@@ -89,6 +89,11 @@ def test_each_row_of_the_issue_gives_one_line_and_exit_2(argv: list[str]) -> Non
         ["arm", "hover", "--q-star", "0,1,1,0,0"],  # five joints
         ["arm", "track", "--q-goal", "0 9 1 0 0 0"],  # the shoulder beyond its range
         ["arm", "payload", "--payload-after-kg", "inf"],
+        ["sweep", "--arm-joint", "6"],  # the gripper is not a lesson's plant
+        ["sweep", "--arm-joint", "-1"],
+        ["sweep", "--payload-kg", "nan"],
+        ["sweep", "--start-pose", "0,1,1,0,0,0"],  # six values: the gripper's is missing
+        ["sweep", "--start-pose", "0 1 1 0 0 0 inf"],
     ],
     ids=" ".join,
 )

@@ -103,16 +103,11 @@ def arm_options() -> argparse.ArgumentParser:
         help="the joints' mode: effort (the client cancels gravity) or external_effort "
         "(the firmware does)",
     )
-    g.add_argument("--payload-kg", type=float, help="the payload the client is told, kg")
-    g.add_argument(
-        "--plant-payload-kg", type=float, help="the payload the lab sets, kg (default: as told)"
-    )
+    g.add_argument("--payload-kg", type=float)
+    g.add_argument("--plant-payload-kg", type=float)
     g.add_argument("--q-star", type=str, default=DEFAULT_Q_STAR, help="hover pose, 6 rad")
-    g.add_argument("--q-tol", type=float, default=0.05, help="Bryson position tolerance (rad)")
-    g.add_argument("--v-tol", type=float, default=1.0, help="Bryson velocity tolerance (rad/s)")
-    g.add_argument(
-        "--a-tol", type=float, default=8.0, help="Bryson acceleration budget (rad/s², × M_jj)"
-    )
+    for flag in ("--q-tol", "--v-tol", "--a-tol"):  # Bryson's tolerances
+        g.add_argument(flag, type=float)
     return p
 
 
@@ -121,16 +116,10 @@ def _add_subcommands(sub: Any, shared: Sequence[argparse.ArgumentParser]) -> Non
     track = sub.add_parser("track", parents=shared, help="follow a quintic joint move")
     _move_options(track)
     payload = sub.add_parser("payload", parents=shared, help="payload 0.2 → 0.5 kg mid-run")
-    payload.add_argument(
-        "--payload-after-kg", type=float, default=0.5, help="the plant's payload after, kg"
-    )
+    payload.add_argument("--payload-after-kg", type=float)
     delay = sub.add_parser("delay", parents=shared, help="critical delay per controller")
-    delay.add_argument(
-        "--max-delay-ms", type=float, default=60.0, help="the largest delay tried, ms"
-    )
-    delay.add_argument(
-        "--delay-step-ms", type=float, default=10.0, help="the delay's increment, ms"
-    )
+    delay.add_argument("--max-delay-ms", type=float)
+    delay.add_argument("--delay-step-ms", type=float)
     delay.add_argument(
         "--motion",
         dest="delay_motion",
@@ -144,7 +133,7 @@ def _add_subcommands(sub: Any, shared: Sequence[argparse.ArgumentParser]) -> Non
 
 def _move_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--q-goal", type=str, default=DEFAULT_Q_GOAL, help="the move's goal pose, 6 rad")
-    p.add_argument("--move-s", type=float, default=2.0, help="the quintic move's duration, s")
+    p.add_argument("--move-s", type=float)
 
 
 DESCRIPTION = "The coupled arm over the socket: hover, track, payload, delay."
