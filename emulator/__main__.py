@@ -43,7 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         asyncio.run(serve(config))
     except OSError as exc:
-        logging.getLogger("emulator").error("cannot serve: %s", exc, extra={"event": "bind"})
+        reason = exc.strerror or exc
+        logging.getLogger("emulator").error("cannot serve %s", reason, extra={"event": "bind"})
         return 2
     except KeyboardInterrupt:
         pass  # a second SIGINT while the loop closes: the stop was already clean

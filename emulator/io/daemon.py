@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import functools
 import logging
 import socket
@@ -96,15 +97,18 @@ class Daemon:
         await self._listen(arm.index, udp, sock)
 
     def _bind(self, index: int, ip: str) -> tuple[UdpEndpoint, socket.socket]:
-        """The arm's two ports on `ip`, bound (OSError if either cannot be)."""
-        udp = UdpEndpoint(
-            ip, self.config.udp_port, functools.partial(self._datagram, index), self._batch
-        )
+        """The arm's two ports on `ip`, bound (OSError if either cannot be, its message naming
+        the address and the port: a person reads it, not an errno)."""
+        port = self.config.udp_port
+        try:
+            udp = UdpEndpoint(ip, port, functools.partial(self._datagram, index), self._batch)
+        except OSError as exc:
+            raise _unbindable(exc, ip, f"UDP {port}") from exc
         try:
             sock = socket.create_server((ip, self.config.tcp_port))
-        except OSError:
+        except OSError as exc:
             udp.close()
-            raise
+            raise _unbindable(exc, ip, f"TCP {self.config.tcp_port}") from exc
         return udp, sock
 
     async def _listen(self, index: int, udp: UdpEndpoint, sock: socket.socket) -> None:
@@ -242,3 +246,13 @@ class Daemon:
     def send_failed(self, arm: int) -> int:
         udp = self._udp[arm]
         return udp.send_dropped if udp is not None else 0
+
+
+def _unbindable(exc: OSError, ip: str, port: str) -> OSError:
+    """`exc` retold: which address and port, and what would help."""
+    why = exc.strerror or str(exc)
+    if exc.errno == errno.EADDRNOTAVAIL:
+        why += " (not an address of this host: any of 127.0.0.0/8, or one an interface has)"
+    elif exc.errno == errno.EADDRINUSE:
+        why += " (another emulator or simulator serves it)"
+    return OSError(exc.errno, f"{ip} {port}: {why}")

@@ -149,6 +149,22 @@ def test_the_real_program_exits_2_with_one_line(argv: list[str]) -> None:
     assert done.stdout == ""
 
 
+def test_an_address_this_host_lacks_is_named_in_one_line() -> None:
+    """Binding is local: 198.51.100.7 (a documentation address) is on no interface here, so the
+    bind fails before any datagram could leave."""
+    done = subprocess.run(
+        [sys.executable, "-m", "emulator", "--arm-ip", "198.51.100.7", "--log-format", "text"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert done.returncode == 2, done
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert "198.51.100.7 UDP 50000" in lines[0] and "not an address of this host" in lines[0]
+
+
 @pytest.mark.parametrize(
     ("argv", "words"),
     [
