@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         asyncio.run(serve(config))
     except OSError as exc:
         reason = exc.strerror or exc
-        logging.getLogger("emulator").error("cannot serve %s", reason, extra={"event": "bind"})
+        logging.getLogger("emulator").error("cannot serve: %s", reason, extra={"event": "bind"})
         return 2
     except KeyboardInterrupt:
         pass  # a second SIGINT while the loop closes: the stop was already clean

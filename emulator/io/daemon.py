@@ -70,9 +70,11 @@ class Daemon:
         for arm in self.arms:
             await self._serve_arm(arm, arm.ip)
         if self.config.lab_enabled:
-            lab = await asyncio.start_server(
-                self.lab.serve, self.config.lab_host, self.config.lab_port
-            )
+            host, port = self.config.lab_host, self.config.lab_port
+            try:
+                lab = await asyncio.start_server(self.lab.serve, host, port)
+            except OSError as exc:
+                raise _unbindable(exc, host, f"lab TCP {port}") from exc
             self._servers.append(lab)
             self.lab_address = lab.sockets[0].getsockname()[:2]
         if not self.virtual:
