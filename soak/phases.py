@@ -19,9 +19,12 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .daemon import REPO, launch, load, shutdown
+
+if TYPE_CHECKING:
+    from .churn import ChurnResult
 
 PHASES = ("fuzz", "engine", "blackbox", "flood", "bounds", "faults", "churn", "settings")
 Row = dict[str, Any]
@@ -398,17 +401,33 @@ def phase_churn(args: argparse.Namespace, out: dict[str, Any]) -> list[Row]:
     finally:
         shutdown(emu)
     out["churn"] = r.as_dict()
-    lo, hi = r.fd_range
-    flat = hi - lo <= 1 and r.rss_slope_kib_per_1000 <= 64.0
     return [
         row(
             "configure/cleanup churn (vendor driver)",
             inputs=r.cycles,
             crashes=r.failed,
             hangs=0,
-            notes=f"{'flat' if flat else 'GROWS'}: {r.summary()}",
+            notes=f"{churn_verdict(r)}: {r.summary()}",
         )
     ]
+
+
+JUDGED_CYCLES = 10_000
+"""Sessions after the warm-up below which VmRSS's slope is not judged. The allocator's heap
+keeps growing in steps, more slowly as it goes, long after the first thousand sessions:
+the same daemon read +143 to +313 KiB/1 000 over 2 000 sessions, +90 over 8 000 and +48 over
+20 000, against the 64 KiB/1 000 a flat run may show. A real per-session leak is far
+steeper (the one fixed in the firmware's description writes: 2.2 MiB/1 000), and the
+test suite's bounded churn test catches those in 1 000 sessions."""
+
+
+def churn_verdict(r: ChurnResult) -> str:
+    lo, hi = r.fd_range
+    if hi - lo > 1:
+        return "GROWS (fds)"
+    if r.cycles - r.warmup < JUDGED_CYCLES:
+        return f"too short to judge VmRSS (fewer than {JUDGED_CYCLES:,} sessions after warm-up)"
+    return "flat" if r.rss_slope_kib_per_1000 <= 64.0 else "GROWS"
 
 
 SETTINGS_TESTS = ("tests/emulator/test_settings.py", "tests/client/test_experiment_settings.py")

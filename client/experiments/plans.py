@@ -56,6 +56,12 @@ def plan(args: argparse.Namespace) -> dict[str, Any]:
                 "mode": "external_effort on the joint (τ = M_jj·u, M_jj from the controller's "
                 "description), the others held in position mode",
             }
+        elif args.target != "hardware":
+            start["note"] = (
+                "planned for the double integrator; if the emulator's lab says its plant is "
+                f"wxai, the run drives arm joint 0 (base yaw) with a {sweep.ARM_JOINT_STEP:g} rad "
+                "step unless --step is given"
+            )
         return {"experiment": "sweep", **start, "rows": rows}
     if args.experiment == "augmented":
         sa = augmented.AugmentedSettings(
