@@ -24,6 +24,7 @@ with `Trace.stopped` set to the reason.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -59,8 +60,10 @@ class Envelope:
     enabled: bool = True
 
     def __post_init__(self) -> None:
-        if not self.band_rad > 0:
-            raise ValueError(f"the envelope's band must be positive, not {self.band_rad}")
+        if not 0 < self.band_rad < math.inf:  # NaN or inf would never trip
+            raise ValueError(
+                f"the envelope's band must be positive and finite, not {self.band_rad}"
+            )
         if not 0 < self.velocity_fraction <= 1:
             raise ValueError(
                 f"the velocity fraction must be in (0, 1], not {self.velocity_fraction}"

@@ -18,6 +18,7 @@ from protocol.lab import LAB_PORT as DEFAULT_LAB_PORT
 from protocol.settings import EXIT_USAGE, ConfigError, Parser, Setting
 
 from .experiments.lesson import LESSON_TOLERANCES
+from .safety import DEFAULT_BAND_RAD, DEFAULT_VELOCITY_FRACTION
 
 __all__ = ["EXIT_USAGE", "ConfigError", "Parser", "declare"]
 
@@ -33,6 +34,26 @@ RATE_HZ = Setting(
     1000.0,  # a 1 ms period: beyond it a host's timer and the socket decide, not the loop
 )
 LAB_PORT = Setting("lab_port", int, DEFAULT_LAB_PORT, "the emulator's lab port", "", 1, 65535)
+BAND_RAD = Setting(
+    "band_rad",
+    float,
+    DEFAULT_BAND_RAD,
+    "safety envelope: the error's band about the reference",
+    "rad",
+    0.0,
+    math.pi,
+    lo_open=True,  # a NaN or negative band would never trip: a real arm's safety net gone
+)
+VELOCITY_FRACTION = Setting(
+    "velocity_fraction",
+    float,
+    DEFAULT_VELOCITY_FRACTION,
+    "safety envelope: the fraction of the velocity limit a run may reach",
+    "",
+    0.0,
+    1.0,
+    lo_open=True,
+)
 R = Setting(
     "R",
     float,
@@ -150,7 +171,7 @@ DELAY_STEP_MS = Setting(
 )
 
 _SWEEP = (R, Q_TOL, V_TOL, SWEEP_STEP, SETTLE_MAX_S, SETTLE_TOL_S, ARM_JOINT, SWEEP_PAYLOAD_KG)
-COMMON = {s.name: s for s in (RATE_HZ, LAB_PORT)}
+COMMON = {s.name: s for s in (RATE_HZ, LAB_PORT, BAND_RAD, VELOCITY_FRACTION)}
 """Options every experiment shares (the arm experiments too)."""
 EXPERIMENTS: dict[str, dict[str, Setting]] = {
     "sweep": {s.name: s for s in _SWEEP},

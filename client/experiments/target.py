@@ -15,7 +15,6 @@ from typing import Any
 from protocol.lab import LAB_PORT
 
 from ..driver import ConnectionLost
-from ..safety import DEFAULT_BAND_RAD, DEFAULT_VELOCITY_FRACTION
 from .session import SAFE_SPEED_RAD_S, Session
 from .targeting import DELAY_AT, TARGETS, SessionError, Unreachable
 
@@ -62,14 +61,12 @@ def add_target_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--band-rad",
         type=float,
-        default=DEFAULT_BAND_RAD,
         help="safety envelope: a run is stopped before its error leaves ±this (rad) about the "
         "reference",
     )
     g.add_argument(
         "--velocity-fraction",
         type=float,
-        default=DEFAULT_VELOCITY_FRACTION,
         help="safety envelope: ... or its speed passes this fraction (0-1) of the velocity limit",
     )
     g.add_argument(

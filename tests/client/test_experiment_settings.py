@@ -89,6 +89,9 @@ def test_each_row_of_the_issue_gives_one_line_and_exit_2(argv: list[str]) -> Non
         ["arm", "hover", "--q-star", "0,1,1,0,0"],  # five joints
         ["arm", "track", "--q-goal", "0 9 1 0 0 0"],  # the shoulder beyond its range
         ["arm", "payload", "--payload-after-kg", "inf"],
+        ["latency", "--band-rad", "nan"],  # the safety envelope: NaN would never trip
+        ["arm", "track", "--band-rad", "-0.1"],
+        ["sweep", "--velocity-fraction", "2"],
         ["sweep", "--arm-joint", "6"],  # the gripper is not a lesson's plant
         ["sweep", "--arm-joint", "-1"],
         ["sweep", "--payload-kg", "nan"],
