@@ -462,8 +462,8 @@ def test_controller_log_counts_from_power_on_and_from_each_reboot(one: Emulator)
     driver.configure(ta.Model.wxai_v0, ta.StandardEndEffector.wxai_v0_follower, one.ip, True)
     # The experiment: let the daemon's clock pass 1 s, so one not reset by the reboot shows.
     time.sleep(max(0.0, started + 1.0 - time.monotonic()))
+    rebooted = time.monotonic()  # before the request: the reboot happens within it
     driver.cleanup(True)
-    rebooted = time.monotonic()
     configure()
     driver.cleanup()
     configure()
