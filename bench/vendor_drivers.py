@@ -8,8 +8,9 @@ all four arms. After the drivers have configured and run for a warm-up, the lab'
 `status(reset_timing=True)` opens the daemon's timing window; it closes after the measurement.
 
 The figure is the daemon's tick lateness p99 as a ratio to a bare timerfd loop doing no work,
-measured in the same run, and whether every driver call succeeded (a driver whose daemon thread
-saw no reply raises at its next call). Target: ratio ≤ 2 and no failed call. Beside it, the
+measured in the same run, once under the normal scheduler and once with `--rt-priority 50`,
+and whether every driver call succeeded (a driver whose daemon thread saw no reply raises at
+its next call). Target: ratio ≤ 2 and no failed call. Beside it, the
 datagram rate the drivers reach (each `set_all_positions` with no goal time is one datagram)
 and the ticks the daemon missed: a p99 counts only the ticks that ran.
 """
@@ -34,6 +35,8 @@ ARMS = 4
 WARMUP_S = 2.0
 CONFIGURE_S = 30.0
 TARGET_RATIO = 2.0
+RT_PRIORITY = 50
+"""The second daemon's --rt-priority (ros2_control's controller manager asks for 50 too)."""
 BASELINE = "bare timerfd loop, no work"
 
 WORKER = """
@@ -82,12 +85,13 @@ async def _line(proc: subprocess.Popen[str], timeout_s: float) -> str:
     return line.strip()
 
 
-async def _phase(seconds: float) -> Row:
+async def _phase(seconds: float, rt_priority: int = 0) -> Row:
     from client.lab import LabClient
 
     ips = free_loopbacks(ARMS)
     host = HostLoad()
-    async with daemon(ips, "wxai", stop_timeout_s=3.0) as d:
+    extra = ("--rt-priority", str(rt_priority)) if rt_priority else ()
+    async with daemon(ips, "wxai", extra, stop_timeout_s=3.0) as d:
         lab = await LabClient("127.0.0.1", d.lab_port).connect()
         workers = [_worker(ip, WARMUP_S + seconds) for ip in ips]
         try:
@@ -112,9 +116,12 @@ async def _phase(seconds: float) -> Row:
         b["datagrams"]["in"] - a["datagrams"]["in"]
         for a, b in zip(start["arms"], end["arms"], strict=True)
     )
+    scheduler = f", SCHED_FIFO {end['rt_priority']}" if end.get("rt_priority") else ""
     return {
-        "name": f"{ARMS} arms, {ARMS} vendor drivers without sleeps",
+        "name": f"{ARMS} arms, {ARMS} vendor drivers without sleeps{scheduler}",
         "kind": "vendor_drivers",
+        "rt_priority_asked": rt_priority,
+        "rt_priority": end.get("rt_priority", 0),
         "window_s": window,
         "p99_ms": timing.get("lateness_ms_p99"),
         "max_ms": timing.get("lateness_ms_max"),
@@ -131,35 +138,50 @@ async def _phase(seconds: float) -> Row:
 
 async def _measure(opts: Options) -> list[Row]:
     base = await baseline_phase(BASELINE, opts.seconds)
-    row = await _phase(opts.seconds)
-    row["baseline_p99_ms"] = base["p99_ms"]
-    row["p99_ratio"] = ratio(row["p99_ms"], base["p99_ms"])
-    row["met"] = bool(
-        row["p99_ratio"] is not None
-        and row["p99_ratio"] <= TARGET_RATIO
-        and row["failures"] == 0
-        and not row["arm_errors"]
-    )
-    return [base, row]
+    rows = [await _phase(opts.seconds), await _phase(opts.seconds, RT_PRIORITY)]
+    for row in rows:
+        row["baseline_p99_ms"] = base["p99_ms"]
+        row["p99_ratio"] = ratio(row["p99_ms"], base["p99_ms"])
+        row["met"] = bool(
+            row["p99_ratio"] is not None
+            and row["p99_ratio"] <= TARGET_RATIO
+            and row["failures"] == 0
+            and not row["arm_errors"]
+        )
+    return [base, *rows]
 
 
 def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
-    base, row = rows
-    rates = ", ".join(f"{r:.0f}" for r in row["calls_per_driver_s"])
-    verdict = "met" if row["met"] else "NOT met"
-    return "\n".join(
-        [
-            f"{'phase':<44} {'p99 ms':>8} {'max ms':>8} {'missed':>7}",
-            f"{BASELINE:<44} {fmt(base['p99_ms'])} {fmt(base['max_ms'])} {base['missed']:>7}",
-            f"{row['name']:<44} {fmt(row['p99_ms'])} {fmt(row['max_ms'])} {row['missed']:>7}",
-            f"ratio to the bare loop: p99 {fmt(row['p99_ratio'], '.2f', 0)}x (target ≤ "
+    base, *phases = rows
+    width = max(len(r["name"]) for r in rows) + 1
+    lines = [
+        f"{'phase':<{width}} {'p99 ms':>8} {'max ms':>8} {'missed':>7}",
+        f"{BASELINE:<{width}} {fmt(base['p99_ms'])} {fmt(base['max_ms'])} {base['missed']:>7}",
+    ]
+    for row in phases:
+        lines.append(
+            f"{row['name']:<{width}} {fmt(row['p99_ms'])} {fmt(row['max_ms'])} {row['missed']:>7}"
+        )
+    for row in phases:
+        rates = ", ".join(f"{r:.0f}" for r in row["calls_per_driver_s"])
+        verdict = "met" if row["met"] else "NOT met"
+        lines.append(
+            f"{row['name']}: p99 {fmt(row['p99_ratio'], '.2f', 0)}x the bare loop's (target ≤ "
             f"{TARGET_RATIO:g}x, every call succeeding: {verdict}); calls/s per driver {rates}; "
-            f"failed calls {row['failures']}; arm errors {row['arm_errors'] or 'none'}",
-            f"the daemon took {row['datagrams_in_per_s']:.0f} datagrams/s and missed "
-            f"{row['missed']} of {row['ticks'] + row['missed']} ticks (the bare loop "
-            f"{base['missed']}): the drivers spin both cores, and the daemon gets what is left",
-        ]
+            f"failed calls {row['failures']}; arm errors {row['arm_errors'] or 'none'}; "
+            f"{row['datagrams_in_per_s']:.0f} datagrams/s in, {row['missed']} of "
+            f"{row['ticks'] + row['missed']} ticks missed (the bare loop {base['missed']})"
+        )
+    if not phases[-1]["rt_priority"]:
+        lines.append(
+            f"(--rt-priority {RT_PRIORITY} was refused here: no root or CAP_SYS_NICE, so both "
+            "daemons ran under the normal scheduler)"
+        )
+    lines.append(
+        "the drivers spin both cores: under the normal scheduler the daemon gets what is left; "
+        "with --rt-priority its loop preempts them, as a controller's own processor would"
     )
+    return "\n".join(lines)
 
 
 @register("vendor_drivers", render=render)

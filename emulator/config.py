@@ -36,6 +36,7 @@ from .settings import (
     LOG_LEVEL,
     PLANT,
     RATE_HZ,
+    RT_PRIORITY,
     SEED,
     TOP_KEYS,
     UDP_ENDPOINT,
@@ -79,6 +80,8 @@ class DaemonConfig:
     log_format: str | None = None
     udp_endpoint: str = UDP_ENDPOINT.default
     """"source": adopt the first datagram from the TCP peer's host, whatever its port says."""
+    rt_priority: int = RT_PRIORITY.default
+    """1-99: the loop runs under SCHED_FIFO at this priority (0: the normal scheduler)."""
     tcp_port: int = 50001
     udp_port: int = 50000
 
@@ -261,6 +264,12 @@ def parser() -> argparse.ArgumentParser:
         "the address and port the driver's handshake names. source: the first datagram that "
         "comes from the TCP peer's host after a handshake names the endpoint, for a driver "
         "behind NAT (Docker's published ports rewrite the datagrams' source)",
+    )
+    RT_PRIORITY.add_to(
+        p,
+        help="SCHED_FIFO priority of the firmware's loop, 1-99, for a host whose drivers keep "
+        "every core busy (default 0: the normal scheduler); needs root or CAP_SYS_NICE, and "
+        "without them the daemon says so and runs unprivileged",
     )
     LOG_LEVEL.add_to(p)
     p.add_argument(

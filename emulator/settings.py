@@ -90,6 +90,19 @@ UDP_ENDPOINT = Setting(
     choices=("handshake", "source"),
 )
 
+RT_PRIORITY = Setting(
+    "rt_priority",
+    int,
+    0,
+    "SCHED_FIFO priority of the firmware's loop (0: the normal scheduler)",
+    "",
+    0,
+    99,
+)
+"""A controller's firmware has a processor of its own; on a host shared with busy drivers the
+nearest thing is a real-time priority (as ros2_control's controller manager asks for). It
+needs root or CAP_SYS_NICE; refused by the kernel, the daemon says so and runs as it would."""
+
 DAEMON: dict[str, Setting] = {
     s.name: s
     for s in (
@@ -104,6 +117,7 @@ DAEMON: dict[str, Setting] = {
         WATCHDOG_MS,
         LOG_LEVEL,
         UDP_ENDPOINT,
+        RT_PRIORITY,
     )
 }
 """Top-level TOML keys that are `DaemonConfig` fields of the same name."""

@@ -13,6 +13,7 @@ import contextlib
 import errno
 import functools
 import logging
+import os
 import socket
 
 from hostio.timerfd import TimerFd, monotonic
@@ -47,6 +48,8 @@ class Daemon:
         self._logs: dict[str, RateLimitedLog] = {}
         self._moving: set[asyncio.Task[None]] = set()
         self._stopped = asyncio.Event()
+        self.rt_priority = 0
+        """The SCHED_FIFO priority the loop got (0: the normal scheduler)."""
 
     @property
     def arms(self) -> list[ArmCore]:
@@ -78,18 +81,20 @@ class Daemon:
             self._servers.append(lab)
             self.lab_address = lab.sockets[0].getsockname()[:2]
         if not self.virtual:
+            self.rt_priority = _run_fifo(self.config.rt_priority)
             self._timer = TimerFd()
             loop.add_reader(self._timer.fd, self._on_timer)
             self.station.start(monotonic())
         self.transmit()
         lab_at = f"on {self.lab_address[0]}:{self.lab_address[1]}" if self.lab_address else "off"
         log.info(
-            "serving %d arm(s) on %s, lab %s, %s clock at %g Hz, firmware %s",
+            "serving %d arm(s) on %s, lab %s, %s clock at %g Hz%s, firmware %s",
             len(self.arms),
             ", ".join(a.ip for a in self.arms),
             lab_at,
             self.config.clock,
             self.config.rate_hz,
+            f" (SCHED_FIFO {self.rt_priority})" if self.rt_priority else "",
             self.config.firmware,
             extra={"event": "start"},
         )
@@ -127,6 +132,9 @@ class Daemon:
             loop.remove_reader(self._timer.fd)
             self._timer.close()
             self._timer = None
+        if self.rt_priority:  # an in-process daemon (tests, scripts) leaves its host as it was
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            self.rt_priority = 0
         for server in self._servers:
             server.close()
         for subscriber in self.lab.subscribers:
@@ -248,6 +256,25 @@ class Daemon:
     def send_failed(self, arm: int) -> int:
         udp = self._udp[arm]
         return udp.send_dropped if udp is not None else 0
+
+
+def _run_fifo(priority: int) -> int:
+    """This thread (the loop's) under SCHED_FIFO at `priority`; the priority it got: 0 if none
+    was asked for or the kernel refused (said once, and the daemon runs as it would)."""
+    if priority == 0:
+        return 0
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        log.warning(
+            "rt_priority %d refused (%s): the loop runs under the normal scheduler; it needs "
+            "root or CAP_SYS_NICE",
+            priority,
+            exc.strerror or exc,
+            extra={"event": "rt_priority"},
+        )
+        return 0
+    return priority
 
 
 def _unbindable(exc: OSError, ip: str, port: str) -> OSError:

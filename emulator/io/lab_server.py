@@ -137,6 +137,7 @@ class LabServer:
             status = station.status(request, daemon.now())
             for arm in status["arms"]:
                 arm["datagrams"]["send_failed"] = daemon.send_failed(arm["index"])
+            status["rt_priority"] = daemon.rt_priority
             status["subscriptions"] = [
                 {
                     "topics": list(s.sub.topics),

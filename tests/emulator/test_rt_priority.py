@@ -1,0 +1,48 @@
+"""--rt-priority: the firmware's loop under SCHED_FIFO, as the process's own scheduler shows.
+
+In a separate process: the scheduler is per thread, and a test must not leave its own
+pytest process real-time. Where the kernel refuses (no root, no CAP_SYS_NICE) the daemon
+must say so once and serve anyway, reporting 0.
+"""
+
+from __future__ import annotations
+
+import os
+
+from harness.process import launch, shutdown, status
+
+
+def _may_raise_priority() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+def test_the_loop_runs_at_the_priority_asked_for_or_says_why_not() -> None:
+    emu = launch("--plant", "double-integrator", "--rt-priority", "20")
+    try:
+        got = status(emu)["rt_priority"]
+        policy = os.sched_getscheduler(emu.process.pid)
+        if _may_raise_priority():
+            assert got == 20
+            assert policy == os.SCHED_FIFO
+            assert os.sched_getparam(emu.process.pid).sched_priority == 20
+            assert "(SCHED_FIFO 20)" in emu.events("start")[0]["msg"]
+        else:
+            assert got == 0 and policy == os.SCHED_OTHER
+            assert len(emu.events("rt_priority")) == 1
+    finally:
+        shutdown(emu)
+
+
+def test_by_default_the_loop_keeps_the_normal_scheduler() -> None:
+    emu = launch("--plant", "double-integrator")
+    try:
+        assert status(emu)["rt_priority"] == 0
+        assert os.sched_getscheduler(emu.process.pid) == os.SCHED_OTHER
+        assert not emu.events("rt_priority")
+    finally:
+        shutdown(emu)
