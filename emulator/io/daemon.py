@@ -50,6 +50,8 @@ class Daemon:
         self._stopped = asyncio.Event()
         self.rt_priority = 0
         """The SCHED_FIFO priority the loop got (0: the normal scheduler)."""
+        self._scheduler: tuple[int, os.sched_param] = (os.SCHED_OTHER, os.sched_param(0))
+        """The loop thread's policy and priority before, restored by `stop`."""
 
     @property
     def arms(self) -> list[ArmCore]:
@@ -81,6 +83,7 @@ class Daemon:
             self._servers.append(lab)
             self.lab_address = lab.sockets[0].getsockname()[:2]
         if not self.virtual:
+            self._scheduler = (os.sched_getscheduler(0), os.sched_getparam(0))
             self.rt_priority = _run_fifo(self.config.rt_priority)
             self._timer = TimerFd()
             loop.add_reader(self._timer.fd, self._on_timer)
@@ -133,7 +136,7 @@ class Daemon:
             self._timer.close()
             self._timer = None
         if self.rt_priority:  # an in-process daemon (tests, scripts) leaves its host as it was
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setscheduler(0, *self._scheduler)
             self.rt_priority = 0
         for server in self._servers:
             server.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 
+from harness.inprocess import daemon
 from harness.process import launch, shutdown, status
 
 
@@ -46,3 +47,14 @@ def test_by_default_the_loop_keeps_the_normal_scheduler() -> None:
         assert not emu.events("rt_priority")
     finally:
         shutdown(emu)
+
+
+async def test_an_in_process_daemon_gives_its_thread_back_as_it_found_it() -> None:
+    """Scripts and tests run the daemon in their own thread: stopping it restores the thread's
+    scheduler, so the rest of the process does not stay real-time."""
+    before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    allowed = _may_raise_priority()
+    async with daemon("--plant", "double-integrator", "--rt-priority", "5") as d:
+        running = d.rt_priority, os.sched_getscheduler(0)
+    assert running == ((5, os.SCHED_FIFO) if allowed else (0, before[0]))
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
