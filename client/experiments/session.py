@@ -116,16 +116,18 @@ class Session:
         if target not in TARGETS:
             raise SessionError(f"unknown target {target!r} (one of {', '.join(TARGETS)})")
         lab: LabClient | None = None
+        status: dict[str, Any] | None = None
         if target != "hardware":
-            lab = await probe_lab(lab_host, lab_port, lab_token)
-            if lab is None and target == "emulator":
+            probed = await probe_lab(lab_host, lab_port, lab_token)
+            if probed is not None:
+                lab, status = probed
+            elif target == "emulator":
                 raise Unreachable(
                     f"no emulator lab at {lab_host}:{lab_port}; "
                     "pass --target hardware to drive a real arm"
                 )
         chosen = "emulator" if lab is not None else "hardware"
         try:
-            status = None if lab is None else await lab.status()
             clock = clock_for(status, clock)
             delay_at = delay_placement(chosen, delay_at)
             driver = ArmDriver(host)

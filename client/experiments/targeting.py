@@ -32,16 +32,17 @@ class RefusedOnHardware(SessionError):
 
 async def probe_lab(
     host: str, port: int, token: str | None, timeout_s: float = LAB_PROBE_S
-) -> LabClient | None:
-    """The emulator's lab if it answers a status request within `timeout_s`, else None."""
+) -> tuple[LabClient, dict[str, Any]] | None:
+    """The emulator's lab and its status, if it answers a status request within `timeout_s`;
+    else None."""
     lab = LabClient(host, port, token=token)
     try:
         await asyncio.wait_for(lab.connect(), timeout_s)
-        await asyncio.wait_for(lab.status(), timeout_s)
+        status = await asyncio.wait_for(lab.status(), timeout_s)
     except (OSError, asyncio.TimeoutError, RuntimeError):
         await lab.close()
         return None
-    return lab
+    return lab, status
 
 
 def clock_for(status: dict[str, Any] | None, clock: str | None) -> str:
