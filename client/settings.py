@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 from protocol.description import standard_wxai_v0
 from protocol.lab import LAB_PORT as DEFAULT_LAB_PORT
-from protocol.settings import EXIT_USAGE, ConfigError, Parser, Setting
+from protocol.settings import EXIT_USAGE, RATED_PAYLOAD_KG, ConfigError, Parser, Setting
 
 from .experiments.lesson import LESSON_TOLERANCES
 from .safety import DEFAULT_BAND_RAD, DEFAULT_VELOCITY_FRACTION
@@ -140,7 +140,7 @@ V_MAX = Setting("v_max", float, None, "MPC velocity bound", "rad/s", 0.0, 100.0,
 ARM_JOINT = Setting("arm_joint", int, None, "the arm joint the sweep drives", "", 0, 5)
 """0..5: the arm's six joints (the gripper is not a lesson's plant)."""
 SWEEP_PAYLOAD_KG = Setting(
-    "payload_kg", float, 0.0, "--arm-joint: the payload fitted (M_jj)", "kg", 0.0, 1.5
+    "payload_kg", float, 0.0, "--arm-joint: the payload fitted (M_jj)", "kg", 0.0, RATED_PAYLOAD_KG
 )
 
 # arm (the coupled arm's experiments: `arm hover|track|payload|delay|mpc`)
@@ -152,14 +152,25 @@ PAYLOAD_KG = Setting(
     "a real arm: required, what its gripper holds)",
     "kg",
     0.0,
-    1.5,
+    RATED_PAYLOAD_KG,
 )
-"""0 to 1.5 kg: the WidowX AI's rated payload is 1.5 kg."""
 PLANT_PAYLOAD_KG = Setting(
-    "plant_payload_kg", float, None, "the payload the lab sets (default: as told)", "kg", 0.0, 1.5
+    "plant_payload_kg",
+    float,
+    None,
+    "the payload the lab sets (default: as told)",
+    "kg",
+    0.0,
+    RATED_PAYLOAD_KG,
 )
 PAYLOAD_AFTER_KG = Setting(
-    "payload_after_kg", float, 0.5, "the plant's payload after the change", "kg", 0.0, 1.5
+    "payload_after_kg",
+    float,
+    0.5,
+    "the plant's payload after the change",
+    "kg",
+    0.0,
+    RATED_PAYLOAD_KG,
 )
 ARM_Q_TOL = Setting("q_tol", float, 0.05, "Bryson position tolerance", "rad", 1e-6, math.pi)
 ARM_V_TOL = Setting("v_tol", float, 1.0, "Bryson velocity tolerance", "rad/s", 1e-6, 100.0)

@@ -264,6 +264,9 @@ IMPAIRMENT: dict[str, Setting] = {
 }
 """One direction of a link, in tc-netem's vocabulary (see `protocol.lab.ImpairmentSpec`)."""
 
+RATED_PAYLOAD_KG = 1.5
+"""The WidowX AI's rated payload (Trossen Robotics' specification): every payload setting's
+upper bound, the emulator's and the client's."""
 PAYLOAD_KG = Setting(
     "payload_kg",
     float,
@@ -271,7 +274,7 @@ PAYLOAD_KG = Setting(
     "mass at the tool that the controller is not told of",
     "kg",
     0.0,
-    1.5,  # the WidowX AI's rated payload (Trossen Robotics' specification)
+    RATED_PAYLOAD_KG,
 )
 WATCHDOG_MS = Setting(
     "watchdog_ms",
