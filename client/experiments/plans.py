@@ -31,6 +31,8 @@ def plan(args: argparse.Namespace) -> dict[str, Any]:
             ),
             None,
         )  # fmt: skip
+        step = ss.step
+        assert step is not None  # resolved() always chooses one
         rows = []
         for r in ss.R:
             d = sweep.design(ss, r)
@@ -43,7 +45,7 @@ def plan(args: argparse.Namespace) -> dict[str, Any]:
                 {
                     "R": r,
                     "K": [float(k) for k in d["K"]],
-                    "step": _run(ss.step or 0.0, ss.step_seconds, ss.rate_hz),
+                    "step": _run(step, ss.step_seconds, ss.rate_hz),
                     "delays_ms": delays,
                     "delay_run_seconds": ss.delay_seconds,
                     "critical_delay_ms_analytic": crit,
