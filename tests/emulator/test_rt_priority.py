@@ -14,11 +14,13 @@ from harness.process import launch, shutdown, status
 
 
 def _may_raise_priority() -> bool:
+    """Whether this process may use SCHED_FIFO (tried on this thread, which is left as it was)."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
     except PermissionError:
         return False
-    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    os.sched_setscheduler(0, policy, param)
     return True
 
 

@@ -373,7 +373,8 @@ def test_gravity_compensation_partial(one: Emulator) -> None:
     (home balances the upper arm upright: when it tips is chance) and runs the loop 0.2 s.
     The arm falls at about half of g: 0.44 m in 0.4 s, when the wrist (joint 3) is within
     10 % of its 9.42 rad/s velocity limit, and a slow host that ran the loop a few
-    milliseconds longer latched "Joint 3 velocity limit exceeded"; at 0.2 s it is at half."""
+    milliseconds longer latched "Joint 3 velocity limit exceeded". Falling from rest, the wrist
+    is at about half that speed at 0.2 s (inferred, not measured)."""
     obs = mot.gravity_compensation_partial([one.ip], seconds=0.2, pose=POSE)
     assert "error" not in obs, obs.get("error")
     z0, z1 = obs["tool_z"]
