@@ -90,6 +90,9 @@ ENV PLANT=wxai \
     CLOCK=realtime \
     LAB_PORT=50010
 USER inerve
+# numba compiles the firmware's loops into the user's cache once, here, not at each start.
+RUN python -c 'from emulator import config; from emulator.core.assemble import build_arm; \
+cfg = config.load(["--arm-ip", "127.0.0.1"]); build_arm(cfg.arms[0], cfg, 0)'
 EXPOSE 50001/tcp 50000/udp 50010/tcp
 # Healthy once the daemon answers the lab's `status` (the token, if any, from
 # INERVE_LAB_TOKEN, which the lab command reads by itself).

@@ -5,7 +5,8 @@
 OUT_DIR/build.txt    the build system (setuptools: the project's wheel is built in the image)
 OUT_DIR/emulator.txt the project's dependencies + the `emulator` extra
 OUT_DIR/client.txt   the project's dependencies + the `client` extra (scipy, MuJoCo, rerun-sdk)
-OUT_DIR/test.txt     the compose tests' own: the vendor driver and pytest with its plugins
+OUT_DIR/test.txt     the compose tests' own: the vendor driver, pytest with its plugins and
+                     the `emulator` extra
 
 Run by the Dockerfile's builder stage and by build-wheelhouse.sh, so the images and a host's
 wheelhouse always agree. Standard library only (the base image has nothing else).
@@ -45,7 +46,8 @@ def images(pyproject: dict) -> dict[str, list[str]]:
         "build": list(pyproject["build-system"]["requires"]),
         "emulator": base + extras["emulator"],
         "client": base + extras["client"],
-        "test": TEST,
+        # The compose tests import the emulator's settings, and with them its core.
+        "test": TEST + extras["emulator"],
     }
     return {image: [r for r in reqs if key(r) != own] for image, reqs in sets.items()}
 

@@ -206,22 +206,22 @@ class ArmDynamics:
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.dof = [self.model.joint(n).dofadr[0] for n in (*JOINT_NAMES, *FINGER_JOINTS)]
+        d = self.data
+        # Views of MuJoCo's state, taken once: the firmware asks for τ every tick.
+        self._state = (d.qpos, d.qvel, d.qacc)
+        self._tau = d.qfrc_inverse
 
     def _load(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
-        d = self.data
-        d.qpos[:7] = q
-        d.qpos[7] = q[6]
-        d.qvel[:7] = qd
-        d.qvel[7] = qd[6]
-        d.qacc[:7] = qdd
-        d.qacc[7] = qdd[6]
+        for view, x in zip(self._state, (q, qd, qdd), strict=True):
+            view[:7] = x
+            view[7] = x[6]  # the right finger mirrors the left
 
     def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """τ = M(q) q̈ + C(q, q̇) q̇ + g(q), the gripper's two fingers summed into joint 6."""
         self._load(q, qd, qdd)
         self._mujoco.mj_inverse(self.model, self.data)
-        tau = np.array(self.data.qfrc_inverse[:7])
-        tau[6] += self.data.qfrc_inverse[7]
+        tau = self._tau[:7].copy()
+        tau[6] += self._tau[7]
         return tau
 
     def gravity(self, q: np.ndarray) -> np.ndarray:

@@ -5,8 +5,9 @@ Nothing here reads a clock or touches a socket. Its caller (`core.arm`) hands it
 * `receive_udp(data, now)` for each real-time datagram that reached the controller; it
   returns the robot output datagram that answers it;
 * `handle_tcp(request, now)` for each decoded configuration request;
-* `tick(now)` once per control period: watchdog, limits, the per-mode law (`drives.plan`), the
-  drives' cascade over the period while stepping the plant, then the sample it produces.
+* `tick(now)` once per control period: watchdog, limits, the per-mode law and the drives'
+  cascade over the period (`cascade`, through `Drives`) while stepping the plant, then the
+  sample it produces.
 
 The vendor's behaviour it reproduces is in the project's fact sheet (modes, friction model,
 limits, error states); where the vendor is silent the choice is documented at the code.
@@ -50,7 +51,7 @@ from .configuration import (
     FirmwareSettings,
     invalid_value,
 )
-from .drives import Drives, JointTables, ModeMasks, plan
+from .drives import Drives, JointTables, ModeGains
 from .faults import Faults
 from .inputs import InputCheck, refusal
 from .plants import NUM_JOINTS, Plant
@@ -111,7 +112,7 @@ class Firmware:
         self.drives = Drives()
         self._tables: JointTables | None = None
         self._tables_for: ArmDescription | None = None
-        self._mask_cache: dict[bytes, ModeMasks] = {}
+        self._gains_cache: dict[bytes, ModeGains] = {}
         self._boot(now)
 
     @property
@@ -121,7 +122,7 @@ class Firmware:
         if self._tables_for is not desc or self._tables is None:
             self._tables = JointTables.of(desc)
             self._tables_for = desc
-            self._mask_cache.clear()
+            self._gains_cache.clear()
         return self._tables
 
     # --- lifecycle ------------------------------------------------------------------------
@@ -406,8 +407,11 @@ class Firmware:
         self._check_limits(q, qd, t)
         substeps = max(1, round(s.drive_rate_hz / s.rate_hz))
         h = s.period_s / substeps
-        masks = self._masks(self._mode_array, t, h * 1e3)
-        p, self.compensation = plan(t, masks, self._command, q, qd, self.dynamics)
+        modes = self._mode_array
+        gains = self._gains(modes, t, h * 1e3)
+        self.compensation = self.drives.plan_tick(
+            t, gains, modes, self._command, q, qd, self.dynamics
+        )
         out_scale = t.scale / self.true_correction
         effort_sum: np.ndarray | None = None
         faults = self.faults
@@ -416,7 +420,7 @@ class Firmware:
         for k in range(substeps):
             if k:
                 q, qd = self.measured()
-            effort = self.drives.effort(p, t, q, qd, out_scale)
+            effort = self.drives.effort(t, modes, q, qd, out_scale)
             for j in faults.free_spin:
                 effort[j] = 0.0
             effort_sum = effort if effort_sum is None else effort_sum + effort
@@ -462,16 +466,16 @@ class Firmware:
                 ErrorState.JOINT_DISABLED_UNEXPECTEDLY, f"Joint {j} disabled unexpectedly"
             )
 
-    def _masks(self, modes: np.ndarray, t: JointTables, per_ms: float) -> ModeMasks:
-        """Per-mode masks and gains; modes change rarely, so they are kept per combination."""
+    def _gains(self, modes: np.ndarray, t: JointTables, per_ms: float) -> ModeGains:
+        """The gains of this combination of modes; modes change rarely, so they are kept."""
         key = modes.tobytes()
-        masks = self._mask_cache.get(key)
-        if masks is None:
-            if len(self._mask_cache) > 64:
-                self._mask_cache.clear()
-            masks = ModeMasks.of(modes, t, per_ms)
-            self._mask_cache[key] = masks
-        return masks
+        gains = self._gains_cache.get(key)
+        if gains is None:
+            if len(self._gains_cache) > 64:
+                self._gains_cache.clear()
+            gains = ModeGains.of(modes, t, per_ms)
+            self._gains_cache[key] = gains
+        return gains
 
     @property
     def temperature(self) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from protocol.description import ArmDescription
 from protocol.model import FINGER_JOINTS, JOINT_NAMES, PlantExtras, build_model
@@ -70,18 +71,24 @@ class DoubleIntegratorPlant:
         self.qd[joints] = 0.0
 
 
-def _as_slice(addresses: list[int]) -> slice | np.ndarray:
-    """Contiguous addresses as a slice: a view, not a fancy-index copy, on the hot path."""
-    first = addresses[0]
-    if addresses == list(range(first, first + len(addresses))):
-        return slice(first, first + len(addresses))
-    return np.array(addresses)
+@njit(cache=True)
+def _drive_joints(dof: np.ndarray, c0: np.ndarray, c1: np.ndarray, effort: np.ndarray,
+                  external: np.ndarray, bias: np.ndarray, frictionloss: np.ndarray,
+                  applied: np.ndarray) -> None:  # fmt: skip
+    """Each wire joint's dry friction from its load and its applied effort, into MuJoCo's
+    arrays (a loop compiled by numba: seven numpy calls on arrays of seven cost more)."""
+    for j in range(dof.shape[0]):
+        a = dof[j]
+        frictionloss[a] = c0[j] + c1[j] * abs(bias[a])
+        applied[a] = effort[j] + external[j]
 
 
-def _address(addresses: slice | np.ndarray, j: int) -> int:
-    if isinstance(addresses, slice):
-        return int(addresses.start) + j
-    return int(addresses[j])
+@njit(cache=True)
+def _read_joints(qadr: np.ndarray, dof: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
+                 q: np.ndarray, qd: np.ndarray) -> None:  # fmt: skip
+    for j in range(qadr.shape[0]):
+        q[j] = qpos[qadr[j]]
+        qd[j] = qvel[dof[j]]
 
 
 class MujocoPlant:
@@ -110,7 +117,9 @@ class MujocoPlant:
         self.qd = np.zeros(NUM_JOINTS)
         self.external = np.zeros(NUM_JOINTS)
         self._build(description)
-        self.reset(q0)
+        self.reset(q0)  # which compiles `_read_joints`; `_drive_joints` on scratch arrays:
+        nv, zero = self.model.nv, np.zeros(NUM_JOINTS)
+        _drive_joints(self._dadr, zero, zero, zero, zero, *np.zeros((3, nv)))
 
     def _build(self, description: ArmDescription) -> None:
         mujoco = self._mujoco
@@ -118,8 +127,12 @@ class MujocoPlant:
         self.model = build_model(description, self.extras)
         self.data = mujoco.MjData(self.model)
         names = (*JOINT_NAMES, FINGER_JOINTS[0])
-        self._qadr = _as_slice([self.model.joint(n).qposadr[0] for n in names])
-        self._dadr = _as_slice([self.model.joint(n).dofadr[0] for n in names])
+        self._qadr = np.array([self.model.joint(n).qposadr[0] for n in names], dtype=np.intp)
+        self._dadr = np.array([self.model.joint(n).dofadr[0] for n in names], dtype=np.intp)
+        # MuJoCo's arrays are views of its model and data: taken once, not per step.
+        d = self.data
+        self._views = (d.qfrc_bias, self.model.dof_frictionloss, d.qfrc_applied)
+        self._state = (d.qpos, d.qvel)
         right = self.model.joint(FINGER_JOINTS[1])
         self._right_q, self._right_d = right.qposadr[0], right.dofadr[0]
 
@@ -141,8 +154,7 @@ class MujocoPlant:
         self._read()
 
     def _read(self) -> None:
-        self.q[:] = self.data.qpos[self._qadr]
-        self.qd[:] = self.data.qvel[self._dadr]
+        _read_joints(self._qadr, self._dadr, *self._state, self.q, self.qd)
 
     def reset(self, q0: np.ndarray | None = None) -> None:
         self._mujoco.mj_resetData(self.model, self.data)
@@ -150,23 +162,21 @@ class MujocoPlant:
         self._load(np.zeros(NUM_JOINTS) if q0 is None else q0, np.zeros(NUM_JOINTS))
 
     def step(self, effort: np.ndarray, dt: float) -> None:
-        d = self.data
         # The vendor's friction model made physical: dry friction grows with the joint's load
         # (here its gravity and Coriolis torque), so the firmware's compensation meets the
         # friction it was calibrated against.
-        load = np.abs(d.qfrc_bias[self._dadr])
-        self.model.dof_frictionloss[self._dadr] = self._c0 + self._c1 * load
-        d.qfrc_applied[self._dadr] = effort + self.external
+        _drive_joints(self._dadr, self._c0, self._c1, effort, self.external, *self._views)
         steps = max(1, round(dt / self.model.opt.timestep))
+        mj_step, model, d = self._mujoco.mj_step, self.model, self.data
         for _ in range(steps):
-            self._mujoco.mj_step(self.model, d)
+            mj_step(model, d)
         self._read()
 
     def pin(self, joints: list[int], q: np.ndarray) -> None:
         qpos, qvel = self.data.qpos, self.data.qvel
         for j, value in zip(joints, q, strict=True):
-            qpos[_address(self._qadr, j)] = value
-            qvel[_address(self._dadr, j)] = 0.0
+            qpos[self._qadr[j]] = value
+            qvel[self._dadr[j]] = 0.0
             if j == 6:  # the right finger mirrors the left
                 qpos[self._right_q] = value
                 qvel[self._right_d] = 0.0

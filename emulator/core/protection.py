@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from protocol.wire import Mode
-
+from .cascade import LIMIT_KINDS, first_limit
 from .drives import JointTables
 from .faults import AMBIENT_C, NUM_JOINTS
 
@@ -24,19 +23,17 @@ def limit_exceeded(
     """The message for the first joint outside its limits plus tolerance, or '' if none is.
 
     Joints in idle are not checked (firmware 1.8.1)."""
-    lo, hi = t.p_lo, t.p_hi
-    position = (q <= lo) | (q >= hi)
-    velocity = np.abs(qd) > t.v_limit
-    outside = (position | velocity | (np.abs(effort) > t.e_limit)) & (modes != int(Mode.IDLE))
-    if not np.count_nonzero(outside):
+    code = first_limit(t.rows, modes, q, qd, effort)
+    if code < 0:
         return ""
-    j = int(np.flatnonzero(outside)[0])
-    if position[j]:
+    j, kind = divmod(code, 3)
+    if LIMIT_KINDS[kind] == "position":
+        lo, hi = t.pmin[j] - t.ptol[j], t.pmax[j] + t.ptol[j]
         return (
             f"Joint {j} position limit exceeded: expected in range "
-            f"[{lo[j]:f}, {hi[j]:f}], motor reported {q[j]:f}"
+            f"[{lo:f}, {hi:f}], motor reported {q[j]:f}"
         )
-    if velocity[j]:
+    if LIMIT_KINDS[kind] == "velocity":
         bound = t.vmax[j] + t.vtol[j]
         return (
             f"Joint {j} velocity limit exceeded: expected in range "

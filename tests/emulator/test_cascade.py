@@ -1,0 +1,108 @@
+"""The firmware's compiled loops (`emulator.core.cascade`) as functions of arrays.
+
+The per-mode laws are pinned down through the station and the vendor driver elsewhere; here,
+that numba's machine code computes what the Python source says, on any modes and any values
+a datagram can carry (NaN and infinities included), and the law's corners read directly.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from emulator.core import cascade
+from emulator.core.cascade import KP_POS, S_TARGET, S_V_FF, V_CLIP
+from emulator.core.drives import NUM_JOINTS, JointTables, ModeGains
+from protocol.description import standard_wxai_v0
+from protocol.wire import Mode
+
+TABLES = JointTables.of(standard_wxai_v0())
+GAINS = {m: ModeGains.of(np.full(NUM_JOINTS, int(m), dtype=np.intp), TABLES, 1.0) for m in Mode}
+
+values = st.floats(allow_nan=True, allow_infinity=True, width=64)
+joint_values = st.lists(values, min_size=NUM_JOINTS, max_size=NUM_JOINTS).map(np.array)
+modes_st = st.lists(
+    st.sampled_from([int(m) for m in Mode]), min_size=NUM_JOINTS, max_size=NUM_JOINTS
+).map(lambda m: np.array(m, dtype=np.intp))
+commands = st.lists(values, min_size=3 * NUM_JOINTS, max_size=3 * NUM_JOINTS).map(
+    lambda v: np.array(v).reshape(NUM_JOINTS, 3)
+)
+
+
+def both(fn: Any, *args: Any) -> tuple[Any, Any, list[np.ndarray], list[np.ndarray]]:
+    """`fn` compiled and as Python, each on its own copy of the arrays it may write."""
+    mine = [a.copy() if isinstance(a, np.ndarray) else a for a in args]
+    theirs = [a.copy() if isinstance(a, np.ndarray) else a for a in args]
+    return fn(*mine), fn.py_func(*theirs), mine, theirs
+
+
+def assert_same(compiled: list[np.ndarray], python: list[np.ndarray]) -> None:
+    for a, b in zip(compiled, python, strict=True):
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b)  # NaN equals NaN here
+
+
+@settings(max_examples=200, deadline=None)
+@given(modes=modes_st, cmd=commands, q=joint_values, qd=joint_values, tau=joint_values)
+def test_the_compiled_law_computes_what_its_source_says(
+    modes: np.ndarray, cmd: np.ndarray, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
+) -> None:
+    plan = np.zeros((len(cascade.PLAN_ROWS), NUM_JOINTS))
+    gains = GAINS[Mode(int(modes[0]))].gains
+    with np.errstate(all="ignore"):
+        *_, a, b = both(cascade.targets, TABLES.rows, modes, cmd, q, plan, np.zeros(NUM_JOINTS))
+        assert_same(a, b)
+        plan = a[4]
+        comp = np.zeros(NUM_JOINTS)
+        *_, a, b = both(cascade.feedforward, TABLES.rows, gains, modes, cmd, q, qd, tau, plan, comp)
+        assert_same(a, b)
+        plan = a[7]
+        flags = np.array([1, 0], dtype=np.intp)
+        args = (TABLES.rows, plan, modes, q, qd, np.ones(NUM_JOINTS), np.zeros((2, NUM_JOINTS)))
+        *_, a, b = both(cascade.drive, *args, flags, flags.copy(), np.zeros(NUM_JOINTS))
+        assert_same(a, b)
+        effort = a[-1]
+        code, py_code, *_ = both(cascade.first_limit, TABLES.rows, modes, q, qd, effort)
+    assert code == py_code
+
+
+def law(mode: Mode, cmd: np.ndarray, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    modes = np.full(NUM_JOINTS, int(mode), dtype=np.intp)
+    plan = np.zeros((len(cascade.PLAN_ROWS), NUM_JOINTS))
+    a_ff = np.zeros(NUM_JOINTS)
+    cascade.targets(TABLES.rows, modes, cmd, q, plan, a_ff)
+    cascade.feedforward(
+        TABLES.rows, GAINS[mode].gains, modes, cmd, q, qd, np.zeros(NUM_JOINTS), plan, a_ff
+    )
+    return plan
+
+
+def test_position_mode_clips_its_target_to_the_limits_and_not_its_loop() -> None:
+    cmd = np.zeros((NUM_JOINTS, 3))
+    cmd[1, 0] = 99.0  # beyond joint 1's upper limit
+    plan = law(Mode.POSITION, cmd, np.full(NUM_JOINTS, 0.1), np.zeros(NUM_JOINTS))
+    assert plan[S_TARGET, 1] == TABLES.pmax[1] * TABLES.scale[1]
+    assert np.all(np.isinf(plan[V_CLIP]))  # what its position loop asks for is not clipped
+
+
+def test_velocity_mode_acts_as_a_wall_only_outside_the_envelope() -> None:
+    cmd = np.zeros((NUM_JOINTS, 3))
+    cmd[:, 0] = 0.2
+    inside = (TABLES.pmin + TABLES.pmax) / 2
+    plan = law(Mode.VELOCITY, cmd, inside, np.zeros(NUM_JOINTS))
+    assert np.all(plan[KP_POS] == 0.0)
+    np.testing.assert_allclose(plan[S_V_FF], 0.2 * TABLES.scale)
+    outside = TABLES.pmax + 0.01
+    plan = law(Mode.VELOCITY, cmd, outside, np.zeros(NUM_JOINTS))
+    np.testing.assert_array_equal(plan[KP_POS], GAINS[Mode.VELOCITY].gains[0])
+
+
+def test_a_mode_reads_only_its_own_values() -> None:
+    cmd = np.full((NUM_JOINTS, 3), np.nan)
+    cmd[:, 0] = 0.0  # velocity mode reads values 0 and 1: a NaN in 2 must not reach the plan
+    cmd[:, 1] = 0.0
+    plan = law(Mode.VELOCITY, cmd, np.zeros(NUM_JOINTS), np.zeros(NUM_JOINTS))
+    assert np.all(np.isfinite(plan))
