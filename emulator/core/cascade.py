@@ -1,4 +1,5 @@
-"""The per-joint law and the drives' cascade, written joint by joint and compiled by numba.
+"""The per-joint law, the drives' cascade, the limit check and the reply's joint rows, written
+joint by joint and compiled by numba.
 
 Why compiled: every array here has seven elements, and a numpy call on seven elements costs
 about a microsecond of call overhead whatever it computes. Written as numpy, the law and the
@@ -166,6 +167,21 @@ def first_limit(t: np.ndarray, modes: np.ndarray, q: np.ndarray, qd: np.ndarray,
     return -1
 
 
+@njit(cache=True)
+def pack_joints(q: np.ndarray, qd: np.ndarray, effort: np.ndarray, external: np.ndarray,
+                temperature: np.ndarray, out: np.ndarray) -> None:  # fmt: skip
+    """The robot output's joint rows into `out` (joints × 6, float32): position, velocity,
+    effort, external effort, rotor and driver temperature. A finite double beyond float32's
+    range becomes ±inf, as the cast does on the wire's other side."""
+    for j in range(q.shape[0]):
+        out[j, 0] = q[j]
+        out[j, 1] = qd[j]
+        out[j, 2] = effort[j]
+        out[j, 3] = external[j]
+        out[j, 4] = temperature[0, j]
+        out[j, 5] = temperature[1, j]
+
+
 def compile_all() -> None:
     """Compile (or load from numba's cache) every loop here now, on arrays of the right types.
 
@@ -182,6 +198,7 @@ def compile_all() -> None:
     feedforward(t, gains, modes, cmd, v, v, v, plan, v.copy())
     drive(t, plan, modes, v, v, v, two, flags, flags.copy(), v.copy())
     first_limit(t, modes, v, v, v)
+    pack_joints(v, v, v, v, two, np.zeros((n, 6), dtype=np.float32))
     _compiled = True
 
 

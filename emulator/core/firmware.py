@@ -43,6 +43,7 @@ from protocol.wire import (
     UpdateDefaultEepromRequest,
 )
 
+from .cascade import pack_joints
 from .configuration import (
     DESCRIPTION_ADDRESSES,
     NETWORK,
@@ -357,9 +358,9 @@ class Firmware:
         """The 168 bytes of the joints, packed once per sample (not per reply)."""
         at_s, q, qd, effort, external, temperature = self._published
         self._stamp_us = self.clock_us(at_s)
-        rows = np.stack((q, qd, effort, external, temperature[0], temperature[1]), axis=1)
-        with np.errstate(over="ignore"):  # a finite double beyond float32 is sent as ±inf
-            return rows.astype("<f4").tobytes()
+        rows = np.empty((NUM_JOINTS, 6), dtype="<f4")
+        pack_joints(q, qd, effort, external, temperature, rows)
+        return rows.tobytes()
 
     def _latch(self, request: RobotInput) -> None:
         if self.error_state != ErrorState.NONE:
@@ -377,7 +378,7 @@ class Firmware:
     def _take_pending_input(self) -> None:
         """The newest accepted input becomes the command (zero-order hold until the next)."""
         if self._pending_values is not None:
-            self._command = np.array(self._pending_values).reshape(NUM_JOINTS, 3)
+            self._command = np.array(self._pending_values, dtype=float).reshape(NUM_JOINTS, 3)
             self._pending_values = None
 
     # --- the loop ------------------------------------------------------------------------

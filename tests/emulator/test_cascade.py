@@ -106,3 +106,14 @@ def test_a_mode_reads_only_its_own_values() -> None:
     cmd[:, 1] = 0.0
     plan = law(Mode.VELOCITY, cmd, np.zeros(NUM_JOINTS), np.zeros(NUM_JOINTS))
     assert np.all(np.isfinite(plan))
+
+
+@settings(max_examples=200, deadline=None)
+@given(rows=st.lists(joint_values, min_size=6, max_size=6))
+def test_the_reply_rows_are_the_values_cast_to_float32(rows: list[np.ndarray]) -> None:
+    q, qd, effort, external, rotor, driver = rows
+    packed = np.empty((NUM_JOINTS, 6), dtype="<f4")
+    cascade.pack_joints(q, qd, effort, external, np.stack((rotor, driver)), packed)
+    with np.errstate(over="ignore"):  # a double beyond float32's range: ±inf, as numpy casts
+        expected = np.stack(rows, axis=1).astype("<f4")
+    np.testing.assert_array_equal(packed, expected)
