@@ -312,6 +312,20 @@ def is_loopback_host(host: str) -> bool:
         return False  # a name that might resolve anywhere
 
 
+def _looks_numeric(host: str) -> bool:
+    """Digits and dots only: meant as an IPv4 address, since no host name's last label is
+    all digits (RFC 1123), so `127.0.0.300` is a typo to refuse, not a name to look up."""
+    return all(label.isdigit() for label in host.split("."))
+
+
+def _is_address(host: str) -> bool:
+    try:
+        ipaddress.IPv4Address(host)
+    except ValueError:
+        return False
+    return True
+
+
 def _unknown(known: Any) -> str:
     return f"unknown key; known: {', '.join(sorted(known))}"
 
@@ -399,6 +413,8 @@ def merge(args: argparse.Namespace, toml: TomlFile | None = None) -> DaemonConfi
     ]
     if len({a.ip for a in arms}) != len(arms):
         raise ConfigError("each arm needs its own address (the driver cannot choose ports)")
+    if _looks_numeric(cfg.lab_host) and not _is_address(cfg.lab_host):
+        raise ConfigError(f"--lab-host {cfg.lab_host}: not an IPv4 address, nor a host name")
     if not is_loopback_host(cfg.lab_host) and not cfg.lab_token:
         raise ConfigError(
             f"--lab-host {cfg.lab_host}: a lab reachable off this host needs --lab-token"
