@@ -18,10 +18,31 @@ minimum/maximum do, so a plant driven to NaN stays visibly NaN.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
 import numpy as np
 from numba import njit
 
 from protocol.wire import Mode
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+CACHED = True
+"""Whether numba had a directory to cache its machine code in (the module's `__pycache__`, the
+user's cache directory or NUMBA_CACHE_DIR). Without one, as for a user with no home on a
+read-only file system, each start compiles afresh: seconds, not the cache's half second."""
+
+
+def compiled(fn: F) -> F:
+    """`fn` compiled by numba on its first call, its machine code cached where numba can."""
+    global CACHED
+    try:
+        return cast(F, njit(cache=True)(fn))
+    except RuntimeError:  # numba found nowhere to write its cache
+        CACHED = False
+        return cast(F, njit(fn))
+
 
 _IDLE, _POSITION, _VELOCITY, _EXTERNAL_EFFORT, _EFFORT = (int(m) for m in Mode)
 
@@ -48,14 +69,14 @@ LIMIT_KINDS = ("position", "velocity", "effort")
 """`first_limit`'s code is joint × 3 + the index of the limit here."""
 
 
-@njit(cache=True)
+@compiled
 def _clamp(x: float, lo: float, hi: float) -> float:
     if x != x:
         return x
     return min(max(x, lo), hi)
 
 
-@njit(cache=True)
+@compiled
 def targets(t: np.ndarray, modes: np.ndarray, cmd: np.ndarray, q: np.ndarray,
             plan: np.ndarray, a_ff: np.ndarray) -> None:  # fmt: skip
     """The first half of the per-mode law, before the model's inverse dynamics: each joint's
@@ -78,7 +99,7 @@ def targets(t: np.ndarray, modes: np.ndarray, cmd: np.ndarray, q: np.ndarray,
         a_ff[j] = a
 
 
-@njit(cache=True)
+@compiled
 def feedforward(t: np.ndarray, gains: np.ndarray, modes: np.ndarray, cmd: np.ndarray,
                 q: np.ndarray, qd: np.ndarray, tau_id: np.ndarray, plan: np.ndarray,
                 comp: np.ndarray) -> None:  # fmt: skip
@@ -116,7 +137,7 @@ def feedforward(t: np.ndarray, gains: np.ndarray, modes: np.ndarray, cmd: np.nda
         plan[V_CLIP, j] = np.inf if mode == _POSITION else t[VMAX_MOTOR, j]
 
 
-@njit(cache=True)
+@compiled
 def drive(t: np.ndarray, plan: np.ndarray, modes: np.ndarray, q: np.ndarray,
           qd: np.ndarray, out_scale: np.ndarray, integrators: np.ndarray,
           integrate: np.ndarray, live: np.ndarray, effort: np.ndarray) -> None:  # fmt: skip
@@ -150,7 +171,7 @@ def drive(t: np.ndarray, plan: np.ndarray, modes: np.ndarray, q: np.ndarray,
         effort[j] = _clamp(motor * out_scale[j], -t[EMAX, j], t[EMAX, j])
 
 
-@njit(cache=True)
+@compiled
 def first_limit(t: np.ndarray, modes: np.ndarray, q: np.ndarray, qd: np.ndarray,
                 effort: np.ndarray) -> int:  # fmt: skip
     """The first joint outside its limits plus tolerance, as joint × 3 + the index of the
@@ -167,7 +188,7 @@ def first_limit(t: np.ndarray, modes: np.ndarray, q: np.ndarray, qd: np.ndarray,
     return -1
 
 
-@njit(cache=True)
+@compiled
 def pack_joints(q: np.ndarray, qd: np.ndarray, effort: np.ndarray, external: np.ndarray,
                 temperature: np.ndarray, out: np.ndarray) -> None:  # fmt: skip
     """The robot output's joint rows into `out` (joints × 6, float32): position, velocity,

@@ -9,10 +9,11 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
-from numba import njit
 
 from protocol.description import ArmDescription
 from protocol.model import FINGER_JOINTS, JOINT_NAMES, PlantExtras, build_model
+
+from .cascade import compiled
 
 NUM_JOINTS = 7
 
@@ -71,7 +72,7 @@ class DoubleIntegratorPlant:
         self.qd[joints] = 0.0
 
 
-@njit(cache=True)
+@compiled
 def _drive_joints(dof: np.ndarray, c0: np.ndarray, c1: np.ndarray, effort: np.ndarray,
                   external: np.ndarray, bias: np.ndarray, frictionloss: np.ndarray,
                   applied: np.ndarray) -> None:  # fmt: skip
@@ -83,7 +84,7 @@ def _drive_joints(dof: np.ndarray, c0: np.ndarray, c1: np.ndarray, effort: np.nd
         applied[a] = effort[j] + external[j]
 
 
-@njit(cache=True)
+@compiled
 def _read_joints(qadr: np.ndarray, dof: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
                  q: np.ndarray, qd: np.ndarray) -> None:  # fmt: skip
     for j in range(qadr.shape[0]):

@@ -19,7 +19,7 @@ import socket
 from hostio.timerfd import TimerFd, monotonic
 
 from ..config import DaemonConfig
-from ..core import AddressChanged, CloseConnection, EndpointChanged, Log, Station
+from ..core import AddressChanged, CloseConnection, EndpointChanged, Log, Station, cascade
 from ..core.arm import Address, ArmCore
 from .lab_server import LabServer
 from .logs import RateLimitedLog
@@ -89,6 +89,12 @@ class Daemon:
             loop.add_reader(self._timer.fd, self._on_timer)
             self.station.start(monotonic())
         self.transmit()
+        if not cascade.CACHED:
+            log.warning(
+                "numba has no directory to cache its compiled loops in (set NUMBA_CACHE_DIR "
+                "to a writable one): each start compiles them afresh",
+                extra={"event": "numba_cache"},
+            )
         lab_at = f"on {self.lab_address[0]}:{self.lab_address[1]}" if self.lab_address else "off"
         log.info(
             "serving %d arm(s) on %s, lab %s, %s clock at %g Hz%s, firmware %s",

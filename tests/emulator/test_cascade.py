@@ -7,15 +7,18 @@ a datagram can carry (NaN and infinities included), and the law's corners read d
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from emulator.core import cascade
 from emulator.core.cascade import KP_POS, S_TARGET, S_V_FF, V_CLIP
 from emulator.core.drives import NUM_JOINTS, JointTables, ModeGains
+from harness.inprocess import daemon
 from protocol.description import standard_wxai_v0
 from protocol.wire import Mode
 
@@ -117,3 +120,28 @@ def test_the_reply_rows_are_the_values_cast_to_float32(rows: list[np.ndarray]) -
     with np.errstate(over="ignore"):  # a double beyond float32's range: ±inf, as numpy casts
         expected = np.stack(rows, axis=1).astype("<f4")
     np.testing.assert_array_equal(packed, expected)
+
+
+def test_a_loop_numba_cannot_cache_is_compiled_all_the_same(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With nowhere to write its cache (a user with no home on a read-only file system, or
+    here a function with no source file) numba refuses `cache=True`: the loop still runs,
+    compiled at each start, and the daemon says so."""
+    monkeypatch.setattr(cascade, "CACHED", True)
+    namespace: dict[str, Any] = {}
+    exec("def twice(x):\n    return 2 * x\n", namespace)
+    twice = cascade.compiled(namespace["twice"])
+    assert twice(21) == 42
+    assert cascade.CACHED is False
+
+
+async def test_a_daemon_whose_loops_numba_cannot_cache_says_so(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.setattr(cascade, "CACHED", False)
+    with caplog.at_level(logging.WARNING, logger="emulator"):
+        async with daemon("--plant", "double-integrator"):
+            pass
+    said = [r.getMessage() for r in caplog.records if getattr(r, "event", "") == "numba_cache"]
+    assert len(said) == 1 and "NUMBA_CACHE_DIR" in said[0]
