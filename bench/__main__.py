@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--only", action="append", choices=MODULES, help="run only this benchmark (repeatable)"
     )
-    p.add_argument("--out", type=Path, help="JSON path (default bench/results/<date>.json)")
+    p.add_argument("--out", type=Path, help="JSON path (default bench/results/<date>T<hhmm>.json)")
     p.add_argument(
         "--md",
         type=Path,
@@ -106,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     report["elapsed_s"] = time.monotonic() - t_start
     table = "\n\n".join(sections)
     print(table)
-    out = args.out or RESULTS / f"{started.date().isoformat()}.json"
+    # The start time in the name: a second run on the same day keeps the first one's file.
+    out = args.out or RESULTS / f"{started:%Y-%m-%dT%H%M}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
     print(f"\nwrote {out}")
