@@ -4,7 +4,7 @@ joint by joint and compiled by numba.
 Why compiled: every array here has seven elements, and a numpy call on seven elements costs
 about a microsecond of call overhead whatever it computes. Written as numpy, the law and the
 cascade were some ninety such calls a tick, most of the tick's time; as loops over the joints
-compiled to machine code they are four calls. The loops also read closer to the vendor's
+compiled to machine code they are five calls. The loops also read closer to the vendor's
 description than masks do: one joint, its mode, its limits, its gains.
 
 Each function runs as plain Python too (`NUMBA_DISABLE_JIT=1`), which is how to step through
@@ -193,7 +193,7 @@ def pack_joints(q: np.ndarray, qd: np.ndarray, effort: np.ndarray, external: np.
                 temperature: np.ndarray, out: np.ndarray) -> None:  # fmt: skip
     """The robot output's joint rows into `out` (joints × 6, float32): position, velocity,
     effort, external effort, rotor and driver temperature. A finite double beyond float32's
-    range becomes ±inf, as the cast does on the wire's other side."""
+    range becomes ±inf, as numpy's cast to float32 makes it."""
     for j in range(q.shape[0]):
         out[j, 0] = q[j]
         out[j, 1] = qd[j]
