@@ -318,14 +318,6 @@ def _looks_numeric(host: str) -> bool:
     return all(label.isdigit() for label in host.split("."))
 
 
-def _is_address(host: str) -> bool:
-    try:
-        ipaddress.IPv4Address(host)
-    except ValueError:
-        return False
-    return True
-
-
 def _unknown(known: Any) -> str:
     return f"unknown key; known: {', '.join(sorted(known))}"
 
@@ -413,8 +405,8 @@ def merge(args: argparse.Namespace, toml: TomlFile | None = None) -> DaemonConfi
     ]
     if len({a.ip for a in arms}) != len(arms):
         raise ConfigError("each arm needs its own address (the driver cannot choose ports)")
-    if _looks_numeric(cfg.lab_host) and not _is_address(cfg.lab_host):
-        raise ConfigError(f"--lab-host {cfg.lab_host}: not an IPv4 address, nor a host name")
+    if _looks_numeric(cfg.lab_host):
+        ipv4(cfg.lab_host, "--lab-host")
     if not is_loopback_host(cfg.lab_host) and not cfg.lab_token:
         raise ConfigError(
             f"--lab-host {cfg.lab_host}: a lab reachable off this host needs --lab-token"

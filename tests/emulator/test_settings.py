@@ -185,7 +185,10 @@ def test_an_address_this_host_lacks_is_named_in_one_line() -> None:
         (["--firmware-version", "1.12"], ["--firmware-version", "1.9, 1.10 or 1.11"]),
         (["--end-effector", "hook"], ["--end-effector", "hook"]),
         (["--lab-host", "0.0.0.0"], ["needs --lab-token"]),
-        (["--lab-host", "127.0.0.300"], ["--lab-host", "127.0.0.300", "not an IPv4 address"]),
+        (
+            ["--lab-host", "127.0.0.300"],
+            ["--lab-host", "'127.0.0.300'", "expected an IPv4 address"],
+        ),
         (["--rate-hz"], ["--rate-hz", "expected one argument"]),
     ],
     ids=lambda x: " ".join(x),
