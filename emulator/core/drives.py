@@ -108,7 +108,6 @@ class Drives:
         self.plan = np.zeros((len(PLAN_ROWS), NUM_JOINTS))
         self._live = np.zeros(2, dtype=np.intp)
         """An integrator may hold something (it ran since the last full reset)."""
-        self._integrate = np.zeros(2, dtype=np.intp)
         self._a_ff = np.zeros(NUM_JOINTS)
 
     def reset(self, joints: int | slice = slice(None)) -> None:
@@ -133,18 +132,18 @@ class Drives:
         tau_id = dynamics.inverse_dynamics(q, qd, self._a_ff)
         comp = np.empty(NUM_JOINTS)
         cascade.feedforward(t.rows, g.gains, modes, cmd, q, qd, tau_id, self.plan, comp)
-        self._integrate = g.integrate
         return comp
 
     def effort(
-        self, t: JointTables, modes: np.ndarray, q: np.ndarray, qd: np.ndarray,
+        self, t: JointTables, g: ModeGains, modes: np.ndarray, q: np.ndarray, qd: np.ndarray,
         out_scale: np.ndarray,
     ) -> np.ndarray:  # fmt: skip
-        """The effort (N·m, N) the motors apply for the next substep; `out_scale` turns motor
-        units into joint effort (scale / the true effort correction)."""
+        """The effort (N·m, N) the motors apply for the next substep of the tick `plan_tick`
+        planned with `g`; `out_scale` turns motor units into joint effort (scale / the true
+        effort correction)."""
         effort = np.empty(NUM_JOINTS)
         cascade.drive(
-            t.rows, self.plan, modes, q, qd, out_scale, self.integrators, self._integrate,
+            t.rows, self.plan, modes, q, qd, out_scale, self.integrators, g.integrate,
             self._live, effort,
         )  # fmt: skip
         return effort

@@ -421,7 +421,7 @@ class Firmware:
         for k in range(substeps):
             if k:
                 q, qd = self.measured()
-            effort = self.drives.effort(t, modes, q, qd, out_scale)
+            effort = self.drives.effort(t, gains, modes, q, qd, out_scale)
             for j in faults.free_spin:
                 effort[j] = 0.0
             effort_sum = effort if effort_sum is None else effort_sum + effort

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cascade import LIMIT_KINDS, first_limit
+from .cascade import LIMIT_KINDS, P_HI, P_LO, V_LIMIT, first_limit
 from .drives import JointTables
 from .faults import AMBIENT_C, NUM_JOINTS
 
@@ -28,13 +28,13 @@ def limit_exceeded(
         return ""
     j, kind = divmod(code, 3)
     if LIMIT_KINDS[kind] == "position":
-        lo, hi = t.pmin[j] - t.ptol[j], t.pmax[j] + t.ptol[j]
+        lo, hi = t.rows[P_LO, j], t.rows[P_HI, j]
         return (
             f"Joint {j} position limit exceeded: expected in range "
             f"[{lo:f}, {hi:f}], motor reported {q[j]:f}"
         )
     if LIMIT_KINDS[kind] == "velocity":
-        bound = t.vmax[j] + t.vtol[j]
+        bound = t.rows[V_LIMIT, j]
         return (
             f"Joint {j} velocity limit exceeded: expected in range "
             f"[{-bound:f}, {bound:f}], motor reported {qd[j]:f}"
