@@ -49,7 +49,9 @@ def test_a_client_killed_mid_move(watchdog: str) -> None:
 
 
 def test_the_emulator_killed_and_restarted() -> None:
-    out = faults.emulator_restart(seconds=3.0, kill_at_s=1.0, down_s=0.4)
+    # 5 s: the restarted daemon takes 1.4-1.6 s to serve here (numba loads its compiled
+    # loops), so the client holds on for about 2 s after it, not the 0 s a 3 s run left.
+    out = faults.emulator_restart(seconds=5.0, kill_at_s=1.0, down_s=0.4)
     print(out)
     assert out["output_ids_increasing_before_kill"]
     assert out["ticks_before_kill"] >= 0.9 * out["expected_ticks_before_kill"]
