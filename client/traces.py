@@ -368,8 +368,10 @@ class TraceSink:
         self.files.append(final)
 
     def _abandon(self, run: _Run) -> None:
-        """A live run the experiment did not record: the viewer keeps what it got, so named."""
+        """A live run the experiment did not record (an approach, a closing hold): its rows to
+        the last, so a viewer holds all of it, and a name that says it was not kept."""
         if run.rec is not None:
+            self._stream(run)
             name = f"run {run.seq} (not kept by the experiment)"
             run.rec.send_recording_name(recording_name(self.experiment, name))
             run.rec.disconnect()

@@ -18,12 +18,14 @@ import pytest
 
 from client.__main__ import main as client_main
 from client.driver import ConnectionLost
+from client.experiments import sweep
 from harness.process import launch, shutdown
 from hostio.ports import free_port
 from tests.client.test_sweep import LESSON
 
-SETTLE_TOL_S = 0.015
-"""One host tick (10 ms), plus the lesson's own rounding to 0.01 s."""
+SETTLE_TOL_S = sweep.SETTLE_TOL_S + 1e-9
+"""The sweep's own check: two host ticks (its docstring says why), with the float noise of a
+difference of figures printed to 0.01 s (|1.03 − 1.05| is 0.020000000000000018)."""
 DELAY_STEP_MS = 10
 
 
@@ -97,12 +99,12 @@ async def test_the_lesson_experiments_run_on_hardware_without_a_lab_op(tmp_path:
     bryson = json.loads((tmp_path / "bryson.json").read_text())
     assert round(bryson["step"]["peak_u"], 1) == 7.3
     # One realtime step on a shared 2-vCPU host: a burst of late ticks moves it by a tick or
-    # two (0.54 s seen under load); the sweep test below holds the one-tick figure.
-    # More missed deadlines than the tolerance's three ticks can move it further: say so.
+    # two (0.54 s seen under load); the sweep test below holds the sweep's two-tick figure.
+    # More missed deadlines than this tolerance's four ticks can move it further: say so.
     timing = bryson["step"]["host_timing"]
     if timing["deadline_misses"] > 3 or timing["stale_ticks"] > STARVED_STALE_TICKS:
         pytest.skip(f"host starved during the bryson step, its settle not valid: {timing}")
-    assert abs(bryson["step"]["settle_s"] - 0.52) <= 3 * SETTLE_TOL_S, timing
+    assert abs(bryson["step"]["settle_s"] - 0.52) <= 2 * SETTLE_TOL_S, timing
 
 
 async def test_auto_picks_hardware_when_no_lab_answers(

@@ -20,6 +20,7 @@ from typing import Any
 import pytest
 from test_rerun_stream import rerun_cli, rows_per_signal  # tests/client is on the path
 
+from client.experiments.session import HOLD_S
 from client.trace_views import GROUPS
 from hostio.ports import free_port
 
@@ -30,6 +31,8 @@ Emulator = Callable[..., Any]
 VIRTUAL = ("--plant", "double-integrator", "--clock", "virtual")
 TICKS = 300
 """The bryson experiment's one step response: 3 s at 100 Hz."""
+HOLD_TICKS = round(HOLD_S * 100)
+"""The session's closing hold, streamed as a recording of its own (not kept by the experiment)."""
 
 
 def target(daemon: Any) -> list[str]:
@@ -47,11 +50,10 @@ async def until(condition: Callable[[], bool], timeout_s: float, what: str) -> N
         await asyncio.sleep(0.05)
 
 
-def complete(path: Path) -> bool:
-    """The step response's every tick arrived. (The session's closing hold, a run of its own,
-    streams too, so a recording of it may add rows: at least, not exactly, the step's ticks.)"""
+def complete(path: Path, ticks: int = TICKS) -> bool:
+    """Every group holds `ticks` rows (the viewer writes them as they arrive, chunk by chunk)."""
     counts = rows_per_signal(path)
-    return all(counts.get(f"/signals/{group}", 0) >= TICKS for group in GROUPS)
+    return all(counts.get(f"/signals/{group}", 0) >= ticks for group in GROUPS)
 
 
 @contextlib.asynccontextmanager
@@ -94,14 +96,18 @@ async def test_served_history_reaches_a_viewer_started_after_the_run(
             assert url.encode() in line
             # The run is over and logged; only now does a viewer appear.
             async with stand_in("--save", str(pulled), "--port", str(free_port()), url):
-                await until(lambda: complete(pulled), 30, "the history in the late viewer")
+                await until(
+                    lambda: complete(pulled, TICKS + HOLD_TICKS),
+                    30,
+                    "the history in the late viewer",
+                )
         finally:
             if cli.returncode is None:
                 cli.send_signal(signal.SIGINT)
             rc = await asyncio.wait_for(cli.wait(), 10)
     assert rc == 0
-    # The step's 300 ticks, and the 50 of the session's closing hold (its own recording).
-    assert rows_per_signal(pulled)["/signals/position"] in (TICKS, TICKS + 50)
+    # The step's ticks and the hold's, each once: the history holds neither more nor less.
+    assert rows_per_signal(pulled)["/signals/position"] == TICKS + HOLD_TICKS
 
 
 async def test_connect_delivers_to_a_listening_viewer(emulator: Emulator, tmp_path: Path) -> None:
