@@ -11,7 +11,8 @@ For each: the functions with the most samples, inclusive ("total": the function 
 it called was running), exclusive ("self") and exclusive by source line, as percentages of
 the samples in which the daemon was running (py-spy leaves most idle samples out; those it
 catches in epoll_wait are left out here), and the daemon's CPU use meanwhile. Written to
-`bench/results/profile-<date>.txt` and printed.
+`bench/results/profile-<date>T<hhmm>.txt` (a second run the same day keeps the first) and
+printed.
 """
 
 from __future__ import annotations
@@ -173,13 +174,14 @@ def main() -> None:
     seconds = min(max(args.seconds, 1.0), 120.0)
     kinds = args.kind or ["tick", "udp"]
     load = " ".join(f"{x:.2f}" for x in os.getloadavg())
-    head = f"py-spy profile of the daemon, {dt.datetime.now().astimezone():%Y-%m-%d %H:%M}"
+    started = dt.datetime.now().astimezone()
+    head = f"py-spy profile of the daemon, {started:%Y-%m-%d %H:%M}"
     sections = [f"{head}; load average {load}"]
     for kind in kinds:
         sections.append(asyncio.run(profile(kind, args.arms, seconds, args.rate, args.top)))
     text = "\n\n".join(sections) + "\n"
     print(text)
-    out = args.out or RESULTS / f"profile-{dt.date.today().isoformat()}.txt"
+    out = args.out or RESULTS / f"profile-{started:%Y-%m-%dT%H%M}.txt"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     print(f"wrote {out}")
