@@ -10,6 +10,12 @@ through `TickTiming`, so lateness (wake − deadline) and missed ticks mean the 
 stays under about one period, since a wake-up later than that counts the skipped ticks missed.
 The per-tick CPU cost of `arm.tick` says how much of the 2 ms budget the physics takes.
 
+Each paced phase also reports the CPU its process used (cores, from utime + stime), and the
+bare loop with work the time its ticks took there: on a VM whose vCPU halts between wake-ups,
+a wake-up has a cost of its own and the tick after it runs on cold caches, several times
+slower than back to back. Those two figures, beside the back-to-back tick, say what a
+daemon's CPU is made of.
+
 The daemon has no lab op to reset its timing window, so each phase gets a fresh daemon; its
 window then also covers the daemon's first ~0.1 s and, under load, the client's connect.
 """
@@ -28,7 +34,7 @@ import numpy as np
 from hostio.ports import free_loopbacks
 
 from . import HostLoad, Options, Row, register
-from .procs import daemon, die_with_parent
+from .procs import cpu_seconds, daemon, die_with_parent
 
 RATE_HZ = 500.0
 PERIOD_S = 1.0 / RATE_HZ
@@ -149,7 +155,9 @@ async def timerfd_phase(name: str, seconds: float) -> Row:
         lab = await LabClient("127.0.0.1", d.lab_port).connect()
         try:
             before = (await lab.status())["timing"]
+            cpu0, wall0 = cpu_seconds(d.pid), time.monotonic()
             client = await LOADS[name](d.ips[0], seconds)
+            cores = (cpu_seconds(d.pid) - cpu0) / (time.monotonic() - wall0)
             status = await lab.status()
         finally:
             await lab.close()
@@ -162,6 +170,7 @@ async def timerfd_phase(name: str, seconds: float) -> Row:
         "load": name,
         **_lateness(timing),
         "missed_in_phase": timing["missed"] - before["missed"],
+        "cores": cores,
         "target_p99_ms": TARGET_IDLE_P99_MS if name == "idle" else TARGET_LOADED_P99_MS,
         "arm_error_state": arm["error_state"],
         "others_cpu_cores": host.others_cores(),
@@ -204,14 +213,18 @@ class _Loop:
         self.arm, self.timing, self.clock = arm, TickTiming(), monotonic
         self.t0 = monotonic() + 0.01
         self.index = 0
+        self.tick_s: list[float] = []
+        """Each tick's wall time, paced as it runs (not back to back)."""
 
     def wake(self, due: int) -> None:
         wake = self.clock()
         for _ in range(due):
             nominal = self.t0 + self.index * PERIOD_S
             if self.arm is not None:
+                start = time.perf_counter()
                 self.arm.firmware.publish(nominal)
                 self.arm.firmware.tick(nominal)
+                self.tick_s.append(time.perf_counter() - start)
             self.index += 1
         self.timing.record(wake - nominal, due - 1)
 
@@ -226,11 +239,20 @@ async def paced_loop(seconds: float, pace: str, arm: Any | None) -> dict[str, An
 
     loop = _Loop(arm)
     end = loop.t0 + seconds
+    cpu0, wall0 = time.process_time(), time.monotonic()
+
+    def summary() -> dict[str, Any]:
+        out = loop.timing.summary()
+        out["cores"] = (time.process_time() - cpu0) / (time.monotonic() - wall0)
+        if loop.tick_s:
+            out["paced_tick_us_mean"] = float(np.mean(loop.tick_s) * 1e6)
+        return out
+
     if pace == "sleep":
         while (deadline := loop.t0 + loop.index * PERIOD_S) < end:
             await asyncio.sleep(max(0.0, deadline - loop.clock()))
             loop.wake(loop.due_by_clock())
-        return loop.timing.summary()
+        return summary()
     timer, done = TimerFd(), asyncio.Event()
 
     def on_timer() -> None:
@@ -247,7 +269,7 @@ async def paced_loop(seconds: float, pace: str, arm: Any | None) -> dict[str, An
     finally:
         running.remove_reader(timer.fd)
         timer.close()
-    return loop.timing.summary()
+    return summary()
 
 
 BASELINES = {
@@ -277,13 +299,16 @@ async def baseline_phase(name: str, seconds: float) -> Row:
         raise
     if proc.returncode != 0:
         raise RuntimeError(f"baseline {name!r} exited with {proc.returncode}")
+    summary = json.loads(out)
     return {
         "name": name,
         "kind": "lateness",
         "pacing": pace,
         "work": work,
         "load": "idle",
-        **_lateness(json.loads(out)),
+        **_lateness(summary),
+        "cores": summary["cores"],
+        "paced_tick_us_mean": summary.get("paced_tick_us_mean"),
         "others_cpu_cores": host.others_cores(),
     }
 
@@ -355,7 +380,7 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
         f"tick timing, {RATE_HZ:g} Hz, {opts.seconds:g} s per phase "
         f"(machine: {m['cpu_model']}, {m['cpu_count']} CPUs, {m['platform']}, "
         f"Python {m['python']}; load average at start {load})",
-        f"{'phase':<37}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'missed':>8}  notes",
+        f"{'phase':<37}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'missed':>8}{'cores':>7}  notes",
     ]
 
     def ms(x: float | None) -> str:
@@ -377,9 +402,11 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
                 notes.append(f"others {row['others_cpu_cores']:.1f} cores")
             if row.get("arm_error_state", "none") != "none":
                 notes.append(f"arm error {row['arm_error_state']}")
+            cores = row.get("cores")
             lines.append(
                 f"{row['name']:<37}{ms(row['p50_ms'])}{ms(row['p99_ms'])}{ms(row['max_ms'])}"
-                f"{row['missed']:>8}  {'; '.join(notes)}"
+                f"{row['missed']:>8}{f'{cores:7.3f}' if cores is not None else '      -'}"
+                f"  {'; '.join(notes)}"
             )
         elif row["kind"] == "ratio":
             cells = "".join(
@@ -395,6 +422,7 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
                 f" p99 {row['thread_cpu_p99_us']:.1f}"
                 + (f"; others {others:.1f} cores)" if others is not None else ")")
             )
+    lines.extend(_cpu_parts(rows))
     checked = [r for r in rows if "meets_target" in r]
     met = sum(r["meets_target"] for r in checked)
     lines.append(
@@ -407,6 +435,29 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
         f"'others' is the CPU the rest of the host used meanwhile)"
     )
     return "\n".join(lines)
+
+
+def _cpu_parts(rows: list[Row]) -> list[str]:
+    """What an idle daemon's CPU is made of, per 2 ms tick: the wake-up alone (the bare loop
+    with no work), the tick as it runs paced (cold) beside back to back, and the rest."""
+    by_name = {r["name"]: r for r in rows}
+    floor, bare = (
+        by_name.get("bare timerfd loop, no work"),
+        by_name.get("bare timerfd loop, same work"),
+    )
+    idle, warm = by_name.get("timerfd, idle"), by_name.get("arm.tick CPU µs (wxai)")
+    if not (floor and bare and idle and warm) or bare.get("paced_tick_us_mean") is None:
+        return []
+    per_tick = PERIOD_S * 1e6
+    wake, daemon = floor["cores"] * per_tick, idle["cores"] * per_tick
+    paced, back_to_back = bare["paced_tick_us_mean"], warm["mean_us"]
+    return [
+        f"CPU per 2 ms tick (wxai, no client): the idle daemon {daemon:.0f} µs = a wake-up "
+        f"{wake:.0f} (the bare loop with no work) + the tick paced {paced:.0f} "
+        f"({paced / back_to_back:.1f}× its {back_to_back:.0f} back to back: cold caches after "
+        f"the wait) + the rest "
+        f"{daemon - wake - paced:.0f} (the shell's transmit and timer, the lab)"
+    ]
 
 
 @register("tick_timing", render=render)
