@@ -9,7 +9,10 @@ but no controller runs, so that the client core keeps up at large N). After a wa
 p99 lateness and missed ticks cover exactly that window, the daemon's CPU time
 (/proc/<pid>/stat utime + stime) the same interval.
 
-A step passes with p99 lateness ≤ 0.5 ms and no missed tick. Stepping goes on past a failing
+A step passes with p99 lateness ≤ 0.5 ms and no missed tick; beside that verdict, each step is
+compared with the bare timerfd loop (no work, pinned to the daemon's CPU, for the same window,
+measured once before the steps): p99 within 1.2× of the loop's and no more missed ticks, since
+on a shared VM the loop itself may miss the absolute target. Stepping goes on past a failing
 step (on a shared host one may be another job's burst) and stops after three failing in a
 row, or when the daemon is overloaded: its core saturated, more than 3 ticks per wake-up on
 average, or the lab or a client's connection not answered in time (an overloaded daemon runs
@@ -44,7 +47,10 @@ PERIOD_US = 2000.0
 WARMUP_S = 1.0
 TARGET_P99_MS = 0.5
 TARGET_ARMS = 8
-TARGET_CPU_US = 100.0
+TARGET_CPU_US = 40.0
+BARE_P99_RATIO = 1.2
+"""A step keeps up with the bare loop: p99 lateness within this ratio of its, no more missed."""
+BARE_LOOP = "bare timerfd loop, no work"
 SATURATED = 0.9
 """Daemon CPU use (cores) at which stepping further only measures an overloaded core."""
 MAX_FAILS = 3
@@ -92,6 +98,20 @@ async def drive_for(ips: list[str], seconds: float) -> None:
 
 class Overloaded(Exception):
     """The daemon could not keep its clients or its lab answered in time."""
+
+
+def _against(row: Row, bare: Row | None) -> None:
+    """The step beside the bare loop's window of the same length (None: not measured)."""
+    p99, bare_p99 = row.get("lateness_ms_p99"), (bare or {}).get("p99_ms")
+    if bare is None or p99 is None or not bare_p99 or "missed" not in row:
+        row["vs_bare"] = None
+        return
+    row["vs_bare"] = {
+        "p99_ratio": p99 / bare_p99,
+        "missed": row["missed"],
+        "bare_missed": bare["missed"],
+        "keeps_up": bool(p99 <= BARE_P99_RATIO * bare_p99 and row["missed"] <= bare["missed"]),
+    }
 
 
 async def _step(plant: str, ips: list[str], seconds: float, pin: bool) -> Row:
@@ -211,6 +231,14 @@ async def _measure(opts: Options) -> list[Row]:
     if pin:
         os.sched_setaffinity(0, {1})
     try:
+        from .tick_timing import baseline_phase
+
+        bare = {
+            **await baseline_phase(BARE_LOOP, seconds, {0} if pin else None),
+            "name": f"bare loop, {seconds:g} s" + (", CPU 0" if pin else ""),
+            "kind": "bare",
+        }
+        rows.append(bare)
         for plant in PLANTS:
             t_plant = time.monotonic()
             steps: list[Row] = []
@@ -221,6 +249,7 @@ async def _measure(opts: Options) -> list[Row]:
                     stopped = f"time budget ({budget_s:g} s) spent"
                     break
                 row = await _step(plant, ips[:n], seconds, pin)
+                _against(row, bare)
                 steps.append(row)
                 fails = 0 if row["passes"] else fails + 1
                 if row.get("overloaded"):
@@ -233,6 +262,7 @@ async def _measure(opts: Options) -> list[Row]:
                     stopped = f"{MAX_FAILS} failing steps in a row"
                     break
             passing = [r["arms"] for r in steps if r["passes"]]
+            keeping_up = [r["arms"] for r in steps if (r.get("vs_bare") or {}).get("keeps_up")]
             slope = _slope(steps)
             rows += steps
             rows.append(
@@ -241,6 +271,7 @@ async def _measure(opts: Options) -> list[Row]:
                     "kind": "summary",
                     "plant": plant,
                     "most_arms_passing": max(passing) if passing else 0,
+                    "most_arms_keeping_up": max(keeping_up) if keeping_up else 0,
                     "stopped": stopped,
                     "marginal_cpu_us_per_arm_tick": slope,
                     "compute_bound_arms": int(PERIOD_US // slope) if slope and slope > 0 else None,
@@ -261,10 +292,15 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
         + (", daemon pinned to CPU 0, clients on CPU 1" if pinned else " (not pinned: < 2 CPUs)")
         + f"; every arm driven at {CLIENT_HZ:g} Hz (poll + command)",
         f"{'step':<26}{'p50 ms':>8}{'p99 ms':>8}{'max ms':>8}{'missed':>7}{'cores':>7}"
-        f"{'µs/arm/tick':>12}{'in/arm/s':>9}  verdict",
+        f"{'µs/arm/tick':>12}{'in/arm/s':>9}  verdict; against the bare loop",
     ]
     for row in rows:
-        if row["kind"] == "step" and "ticks" not in row:
+        if row["kind"] == "bare":
+            lines.append(
+                f"{row['name']:<26}{fmt(row['p50_ms'])}{fmt(row['p99_ms'])}{fmt(row['max_ms'])}"
+                f"{row['missed']:>7}{row['cores']:7.2f}  (the baseline)"
+            )
+        elif row["kind"] == "step" and "ticks" not in row:
             lines.append(f"{row['name']:<26}  FAIL: overloaded ({row['overloaded']})")
         elif row["kind"] == "step":
             verdict = "pass" if row["passes"] else "FAIL"
@@ -272,6 +308,11 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
                 verdict += f" (overloaded: {row['overloaded']})"
             if row["arm_errors"]:
                 verdict += f" ({len(row['arm_errors'])} arm errors: {row['arm_errors'][0]})"
+            if vs := row.get("vs_bare"):
+                verdict += (
+                    f"; p99 {vs['p99_ratio']:.2f}×, missed {vs['missed']} vs {vs['bare_missed']}: "
+                    + ("keeps up" if vs["keeps_up"] else "does NOT keep up")
+                )
             lines.append(
                 f"{row['name']:<26}{fmt(row['lateness_ms_p50'])}{fmt(row['lateness_ms_p99'])}"
                 f"{fmt(row['lateness_ms_max'])}{row['missed']:>7}{row['daemon_cores']:7.2f}"
@@ -282,14 +323,16 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
             slope = row["marginal_cpu_us_per_arm_tick"]
             bound = row["compute_bound_arms"]
             lines.append(
-                f"  {row['plant']}: most arms passing {row['most_arms_passing']} "
+                f"  {row['plant']}: most arms passing {row['most_arms_passing']}, keeping up "
+                f"with the bare loop {row['most_arms_keeping_up']} "
                 f"(target ≥ {TARGET_ARMS} for wxai; stopped: {row['stopped']}); marginal CPU "
                 f"{fmt(slope, '.1f', 1)} µs/arm/tick (target ≤ {TARGET_CPU_US:g}), "
                 f"compute bound {bound if bound is not None else '-'} arms per core"
             )
     if host.get("others_cpu_cores") is not None:
         lines.append(
-            f"(pass: p99 ≤ {TARGET_P99_MS:g} ms and 0 missed; the rest of the host used "
+            f"(pass: p99 ≤ {TARGET_P99_MS:g} ms and 0 missed; keeps up: p99 ≤ {BARE_P99_RATIO:g}× "
+            f"the bare loop's and no more missed; the rest of the host used "
             f"{host['others_cpu_cores']:.1f} cores meanwhile, on both CPUs)"
         )
     return "\n".join(lines)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import sys
 import time
 from typing import Any
@@ -280,8 +281,9 @@ BASELINES = {
 }
 
 
-async def baseline_phase(name: str, seconds: float) -> Row:
-    """A baseline in its own process, as the daemon is: no client, same plant, same time."""
+async def baseline_phase(name: str, seconds: float, cpus: set[int] | None = None) -> Row:
+    """A baseline in its own process, as the daemon is: no client, same plant, same time
+    (`cpus`: pinned there, as a pinned daemon is)."""
     pace, work = BASELINES[name]
     host = HostLoad()
     proc = await asyncio.create_subprocess_exec(
@@ -291,6 +293,8 @@ async def baseline_phase(name: str, seconds: float) -> Row:
         stdout=asyncio.subprocess.PIPE,
         preexec_fn=die_with_parent,
     )
+    if cpus is not None:
+        os.sched_setaffinity(proc.pid, cpus)  # before it has imported anything
     try:
         out, _ = await asyncio.wait_for(proc.communicate(), seconds + START_TIMEOUT_S)
     except asyncio.TimeoutError:
