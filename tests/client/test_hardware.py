@@ -24,8 +24,12 @@ from hostio.ports import free_port
 from tests.client.test_sweep import LESSON
 
 SETTLE_TOL_S = sweep.SETTLE_TOL_S + 1e-9
-"""The sweep's own check: two host ticks (its docstring says why), with the float noise of a
-difference of figures printed to 0.01 s (|1.03 − 1.05| is 0.020000000000000018)."""
+"""The sweep's own check: two host ticks, with the float noise of a difference of figures
+printed to 0.01 s (|1.03 − 1.05| is 0.020000000000000018). One tick is not enough on a real
+link: the command takes effect after the round trip and up to a firmware tick (2 ms), later
+when the host's tick is late, and the R = 0.25 step's 1 % settling moves earlier with that
+delay: simulated at 10 ms sampling, 1.05 s with 0–1 ms, 1.04 s with 1.5–3 ms, 1.03 s with 4 ms
+(a CI run read 1.03 s, its sweep's own checks all passed)."""
 DELAY_STEP_MS = 10
 
 
