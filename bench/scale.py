@@ -39,6 +39,7 @@ from hostio.ports import free_loopbacks
 
 from . import HostLoad, Options, Row, register
 from .procs import connect_holding, cpu_seconds, daemon, fmt, host_cpus
+from .tick_timing import baseline_phase
 
 STEPS = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64)
 PLANTS = ("wxai", "double-integrator")
@@ -231,8 +232,6 @@ async def _measure(opts: Options) -> list[Row]:
     if pin:
         os.sched_setaffinity(0, {1})
     try:
-        from .tick_timing import baseline_phase
-
         bare = {
             **await baseline_phase(BARE_LOOP, seconds, {0} if pin else None),
             "name": f"bare loop, {seconds:g} s" + (", CPU 0" if pin else ""),
