@@ -33,9 +33,14 @@ class _Itimerspec(ctypes.Structure):
 _libc = ctypes.CDLL(None, use_errno=True)
 
 
-def _timespec(seconds: float) -> _Timespec:
+def _set(spec: _Timespec, seconds: float) -> None:
+    """`seconds` into `spec`, to the nanosecond (a fraction that rounds up to a whole second
+    carries: the kernel refuses tv_nsec = 10⁹ with EINVAL)."""
     whole = int(seconds)
-    return _Timespec(whole, round((seconds - whole) * 1e9))
+    nsec = round((seconds - whole) * 1e9)
+    if nsec >= 1_000_000_000:
+        whole, nsec = whole + 1, 0
+    spec.tv_sec, spec.tv_nsec = whole, nsec
 
 
 class TimerFd:
@@ -46,15 +51,20 @@ class TimerFd:
         if fd < 0:
             raise OSError(ctypes.get_errno(), "timerfd_create failed")
         self.fd: int = fd
+        # One structure, rewritten per call: the daemon re-arms every tick, and building two
+        # ctypes structures each time cost a quarter of the call (6.4 → 5.0 µs, best of three).
+        self._spec = _Itimerspec()
+        self._spec_ref = ctypes.byref(self._spec)
 
     def arm(self, first_s: float, interval_s: float = 0.0) -> None:
         """Fire at absolute monotonic time `first_s`, then every `interval_s` (0: once)."""
-        spec = _Itimerspec(_timespec(interval_s), _timespec(max(first_s, 1e-9)))
-        if _libc.timerfd_settime(self.fd, TFD_TIMER_ABSTIME, ctypes.byref(spec), None) != 0:
+        _set(self._spec.it_interval, interval_s)
+        _set(self._spec.it_value, max(first_s, 1e-9))
+        if _libc.timerfd_settime(self.fd, TFD_TIMER_ABSTIME, self._spec_ref, None) != 0:
             raise OSError(ctypes.get_errno(), "timerfd_settime failed")
 
     def disarm(self) -> None:
-        spec = _Itimerspec(_timespec(0.0), _timespec(0.0))
+        spec = _Itimerspec()  # all zero: disarmed
         _libc.timerfd_settime(self.fd, 0, ctypes.byref(spec), None)
 
     def expirations(self) -> int:
