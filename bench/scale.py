@@ -39,7 +39,7 @@ from hostio.ports import free_loopbacks
 
 from . import HostLoad, Options, Row, register
 from .procs import connect_holding, cpu_seconds, daemon, fmt, host_cpus
-from .tick_timing import baseline_phase
+from .tick_timing import BARE_NO_WORK, baseline_phase
 
 STEPS = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64)
 PLANTS = ("wxai", "double-integrator")
@@ -51,7 +51,6 @@ TARGET_ARMS = 8
 TARGET_CPU_US = 40.0
 BARE_P99_RATIO = 1.2
 """A step keeps up with the bare loop: p99 lateness within this ratio of its, no more missed."""
-BARE_LOOP = "bare timerfd loop, no work"
 SATURATED = 0.9
 """Daemon CPU use (cores) at which stepping further only measures an overloaded core."""
 MAX_FAILS = 3
@@ -233,7 +232,7 @@ async def _measure(opts: Options) -> list[Row]:
         os.sched_setaffinity(0, {1})
     try:
         bare = {
-            **await baseline_phase(BARE_LOOP, seconds, {0} if pin else None),
+            **await baseline_phase(BARE_NO_WORK, seconds, {0} if pin else None),
             "name": f"bare loop, {seconds:g} s" + (", CPU 0" if pin else ""),
             "kind": "bare",
         }

@@ -273,11 +273,14 @@ async def paced_loop(seconds: float, pace: str, arm: Any | None) -> dict[str, An
     return summary()
 
 
+BARE_SAME_WORK = "bare timerfd loop, same work"
+BARE_NO_WORK = "bare timerfd loop, no work"
+"""The floor every daemon figure is compared with (here, in `scale` and `vendor_drivers`)."""
 BASELINES = {
     # name: (pace, work)
     "asyncio.sleep, idle": ("sleep", "arm"),
-    "bare timerfd loop, same work": ("timerfd", "arm"),
-    "bare timerfd loop, no work": ("timerfd", "none"),
+    BARE_SAME_WORK: ("timerfd", "arm"),
+    BARE_NO_WORK: ("timerfd", "none"),
 }
 
 
@@ -445,10 +448,7 @@ def _cpu_parts(rows: list[Row]) -> list[str]:
     """What an idle daemon's CPU is made of, per 2 ms tick: the wake-up alone (the bare loop
     with no work), the tick as it runs paced (cold) beside back to back, and the rest."""
     by_name = {r["name"]: r for r in rows}
-    floor, bare = (
-        by_name.get("bare timerfd loop, no work"),
-        by_name.get("bare timerfd loop, same work"),
-    )
+    floor, bare = by_name.get(BARE_NO_WORK), by_name.get(BARE_SAME_WORK)
     idle, warm = by_name.get("timerfd, idle"), by_name.get("arm.tick CPU µs (wxai)")
     if not (floor and bare and idle and warm) or bare.get("paced_tick_us_mean") is None:
         return []

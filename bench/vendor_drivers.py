@@ -29,7 +29,7 @@ from hostio.ports import free_loopbacks
 
 from . import HostLoad, Options, Row, register
 from .procs import daemon, fmt, ratio
-from .tick_timing import baseline_phase
+from .tick_timing import BARE_NO_WORK, baseline_phase
 
 ARMS = 4
 WARMUP_S = 2.0
@@ -37,7 +37,6 @@ CONFIGURE_S = 30.0
 TARGET_RATIO = 2.0
 RT_PRIORITY = 50
 """The second daemon's --rt-priority (ros2_control's controller manager asks for 50 too)."""
-BASELINE = "bare timerfd loop, no work"
 
 WORKER = """
 import json, sys, time
@@ -137,7 +136,7 @@ async def _phase(seconds: float, rt_priority: int = 0) -> Row:
 
 
 async def _measure(opts: Options) -> list[Row]:
-    base = await baseline_phase(BASELINE, opts.seconds)
+    base = await baseline_phase(BARE_NO_WORK, opts.seconds)
     rows = [await _phase(opts.seconds), await _phase(opts.seconds, RT_PRIORITY)]
     for row in rows:
         row["baseline_p99_ms"] = base["p99_ms"]
@@ -156,7 +155,7 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
     width = max(len(r["name"]) for r in rows) + 1
     lines = [
         f"{'phase':<{width}} {'p99 ms':>8} {'max ms':>8} {'missed':>7}",
-        f"{BASELINE:<{width}} {fmt(base['p99_ms'])} {fmt(base['max_ms'])} {base['missed']:>7}",
+        f"{BARE_NO_WORK:<{width}} {fmt(base['p99_ms'])} {fmt(base['max_ms'])} {base['missed']:>7}",
     ]
     for row in phases:
         lines.append(
