@@ -203,6 +203,13 @@ def pack_joints(q: np.ndarray, qd: np.ndarray, effort: np.ndarray, external: np.
         out[j, 5] = temperature[1, j]
 
 
+@compiled
+def add_square(total: np.ndarray, x: np.ndarray) -> None:
+    """`total += x²`, element by element (the temperatures' running mean square effort)."""
+    for j in range(x.shape[0]):
+        total[j] += x[j] * x[j]
+
+
 def compile_all() -> None:
     """Compile (or load from numba's cache) every loop here now, on arrays of the right types.
 
@@ -220,6 +227,7 @@ def compile_all() -> None:
     drive(t, plan, modes, v, v, v, two, flags, flags.copy(), v.copy())
     first_limit(t, modes, v, v, v)
     pack_joints(v, v, v, v, two, np.zeros((n, 6), dtype=np.float32))
+    add_square(v.copy(), v)
     _compiled = True
 
 

@@ -114,6 +114,9 @@ class Firmware:
         self._tables: JointTables | None = None
         self._tables_for: ArmDescription | None = None
         self._gains_cache: dict[bytes, ModeGains] = {}
+        self._tick_gains: ModeGains | None = None
+        """The gains of the current modes at the current substep, until either changes."""
+        self._substeps_for: FirmwareSettings | None = None
         self._boot(now)
 
     @property
@@ -121,9 +124,14 @@ class Firmware:
         """The configuration as arrays, rebuilt only when a configuration write replaced it."""
         desc = self.config.desc
         if self._tables_for is not desc or self._tables is None:
-            self._tables = JointTables.of(desc)
+            t = self._tables = JointTables.of(desc)
             self._tables_for = desc
             self._gains_cache.clear()
+            self._tick_gains = None
+            # What the loop multiplies by every tick, worked out once per configuration: motor
+            # units → joint effort (scale / the true correction), and applied → reported.
+            self._out_scale = t.scale / self.true_correction
+            self._report_scale = self.true_correction / t.corr
         return self._tables
 
     # --- lifecycle ------------------------------------------------------------------------
@@ -298,6 +306,7 @@ class Firmware:
         self._inputs = InputCheck(self.config.modes)
         effective = self.effective_modes()
         self._mode_array = np.fromiter(effective, dtype=np.intp, count=NUM_JOINTS)
+        self._tick_gains = None
 
     def _set_home(self) -> None:
         """Home calibration: the arm's current pose becomes its zero (via the position offsets)."""
@@ -385,8 +394,11 @@ class Firmware:
 
     def measured(self) -> tuple[np.ndarray, np.ndarray]:
         """What the encoders say, in kinematic coordinates (offset removed, faults applied)."""
+        return self._measure(self.tables)
+
+    def _measure(self, t: JointTables) -> tuple[np.ndarray, np.ndarray]:
         faults = self.faults
-        q = self.plant.q - self.tables.offset + faults.encoder_bias
+        q = self.plant.q - t.offset + faults.encoder_bias
         if faults.noisy:
             q = q + self.rng.normal(0.0, 1.0, NUM_JOINTS) * faults.encoder_noise_std
         return q, self.plant.qd.copy()
@@ -398,41 +410,48 @@ class Firmware:
         return self.config.modes
 
     def tick(self, now: float) -> None:
-        """One control period starting at `now`; the sample it produces is due at now + period."""
+        """One control period starting at `now`; the sample it produces is due at now + period.
+
+        The loop's hot path (500 times a second per arm): what depends only on the
+        configuration, the settings or the modes is worked out when they change, not here."""
         s = self.settings
         self.stats.ticks += 1
         self._watchdog(now)
         self._take_pending_input()
         t = self.tables
-        q, qd = self.measured()
+        q, qd = self._measure(t)
         self._check_limits(q, qd, t)
-        substeps = max(1, round(s.drive_rate_hz / s.rate_hz))
-        h = s.period_s / substeps
+        if self._substeps_for is not s:
+            self._substeps_for = s
+            self._substeps = max(1, round(s.drive_rate_hz / s.rate_hz))
+            self._substep_s = s.period_s / self._substeps
+            self._gains_cache.clear()  # their integral gains are per substep
+            self._tick_gains = None
+        substeps, h = self._substeps, self._substep_s
         modes = self._mode_array
-        gains = self._gains(modes, t, h * 1e3)
-        self.compensation = self.drives.plan_tick(
-            t, gains, modes, self._command, q, qd, self.dynamics
-        )
-        out_scale = t.scale / self.true_correction
+        gains = self._tick_gains or self._gains(modes, t, h * 1e3)
+        drives, plant, faults = self.drives, self.plant, self.faults
+        self.compensation = drives.plan_tick(t, gains, modes, self._command, q, qd, self.dynamics)
+        out_scale = self._out_scale
+        stuck = sorted(faults.stuck) if faults.stuck else None
         effort_sum: np.ndarray | None = None
-        faults = self.faults
-        stuck = sorted(faults.stuck)
-        plant = self.plant
         for k in range(substeps):
             if k:
-                q, qd = self.measured()
-            effort = self.drives.effort(t, gains, modes, q, qd, out_scale)
+                q, qd = self._measure(t)
+            effort = drives.effort(t, gains, modes, q, qd, out_scale)
             for j in faults.free_spin:
                 effort[j] = 0.0
             effort_sum = effort if effort_sum is None else effort_sum + effort
-            held = plant.q[stuck].copy() if stuck else None
-            plant.step(effort, h)
-            if held is not None:  # a seized joint does not move, whatever the torque
+            if stuck is None:
+                plant.step(effort, h)
+            else:  # a seized joint does not move, whatever the torque
+                held = plant.q[stuck].copy()
+                plant.step(effort, h)
                 plant.pin(stuck, held)
         assert effort_sum is not None
         self.applied_effort = effort_sum / substeps if substeps > 1 else effort_sum
-        self.thermal.tick(self.applied_effort, self.faults.heat_w, s.period_s, t)
-        self._sample(now + s.period_s)
+        self.thermal.tick(self.applied_effort, faults.heat_w, s.period_s, t)
+        self._sample(now + s.period_s, t)
 
     def publish(self, now: float) -> None:
         """Make the pending sample the current output once its time has come."""
@@ -476,6 +495,7 @@ class Firmware:
                 self._gains_cache.clear()
             gains = ModeGains.of(modes, t, per_ms)
             self._gains_cache[key] = gains
+        self._tick_gains = gains
         return gains
 
     @property
@@ -487,14 +507,7 @@ class Firmware:
         """The lab cooled a joint: the overheat check reads the new temperatures."""
         self.thermal.changed()
 
-    def _sample(self, at_s: float) -> None:
-        q, qd = self.measured()
-        reported = self.applied_effort * self.true_correction / self.tables.corr
-        self._pending = (
-            at_s,
-            q,
-            qd,
-            reported,
-            reported - self.compensation,
-            self.temperature.copy(),
-        )
+    def _sample(self, at_s: float, t: JointTables | None = None) -> None:
+        q, qd = self._measure(t or self.tables)
+        reported = self.applied_effort * self._report_scale
+        self._pending = (at_s, q, qd, reported, reported - self.compensation, self.thermal.snapshot)

@@ -134,6 +134,7 @@ class MujocoPlant:
         d = self.data
         self._views = (d.qfrc_bias, self.model.dof_frictionloss, d.qfrc_applied)
         self._state = (d.qpos, d.qvel)
+        self._timestep = float(self.model.opt.timestep)
         right = self.model.joint(FINGER_JOINTS[1])
         self._right_q, self._right_d = right.qposadr[0], right.dofadr[0]
 
@@ -167,11 +168,10 @@ class MujocoPlant:
         # (here its gravity and Coriolis torque), so the firmware's compensation meets the
         # friction it was calibrated against.
         _drive_joints(self._dadr, self._c0, self._c1, effort, self.external, *self._views)
-        steps = max(1, round(dt / self.model.opt.timestep))
         mj_step, model, d = self._mujoco.mj_step, self.model, self.data
-        for _ in range(steps):
+        for _ in range(max(1, round(dt / self._timestep))):
             mj_step(model, d)
-        self._read()
+        _read_joints(self._qadr, self._dadr, *self._state, self.q, self.qd)
 
     def pin(self, joints: list[int], q: np.ndarray) -> None:
         qpos, qvel = self.data.qpos, self.data.qvel

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cascade import LIMIT_KINDS, P_HI, P_LO, V_LIMIT, first_limit
+from .cascade import LIMIT_KINDS, P_HI, P_LO, V_LIMIT, add_square, first_limit
 from .drives import JointTables
 from .faults import AMBIENT_C, NUM_JOINTS
 
@@ -51,18 +51,22 @@ class Thermal:
 
     def __init__(self) -> None:
         self.temperature = np.full((2, NUM_JOINTS), AMBIENT_C)
+        self.snapshot = self.temperature.copy()
+        """The temperatures as they were last judged: what the published samples carry (a
+        copy, as the filter updates `temperature` in place)."""
         self.hot = False
-        self._effort_sq: np.ndarray | float = 0.0
+        self._effort_sq = np.zeros(NUM_JOINTS)
         self._ticks = 0
 
     def tick(self, effort: np.ndarray, heat_w: np.ndarray, dt: float, t: JointTables) -> None:
-        self._effort_sq = self._effort_sq + effort**2
+        add_square(self._effort_sq, effort)
         self._ticks += 1
         if self._ticks < HEAT_TICKS:
             return
         dt *= self._ticks
         mean_sq = self._effort_sq / self._ticks
-        self._effort_sq, self._ticks = 0.0, 0
+        self._effort_sq[:] = 0.0
+        self._ticks = 0
         rise = 60.0 * mean_sq * t.inv_emax_sq + 120.0 * heat_w
         temperature = self.temperature
         temperature[0] += (AMBIENT_C + rise - temperature[0]) * min(1.0, dt / 120.0)
@@ -72,6 +76,7 @@ class Thermal:
     def changed(self) -> None:
         """The temperatures were set from outside (a joint cooled): judge them anew."""
         self.hot = bool(np.count_nonzero(self.temperature > OVERHEAT_C))
+        self.snapshot = self.temperature.copy()
 
     def overheated(self) -> str:
         """The message for the first overheated joint, or '' if none is."""
