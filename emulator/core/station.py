@@ -110,12 +110,21 @@ class Station:
     def next_event(self) -> Event | None:
         return self._events.popleft() if self._events else None
 
+    @property
+    def tick_grid(self) -> tuple[float, float]:
+        """(the first tick's time, the period): every tick falls on this grid until `start`."""
+        return self._t0, self.period_s
+
+    @property
+    def next_tick_s(self) -> float:
+        return self._t0 + self.tick_index * self.period_s
+
     def get_timer(self) -> float | None:
         """When `handle_timer` must next run: the next tick, a delayed datagram's release, or
         a configuration request's turn. None in virtual time (only `run_until` moves it)."""
         if self.virtual:
             return None
-        t = self._t0 + self.tick_index * self.period_s
+        t = self.next_tick_s
         for arm in self.arms:
             release = arm.next_release()
             if release is not None and release < t:

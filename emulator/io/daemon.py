@@ -45,6 +45,13 @@ class Daemon:
         self._tcp: list[asyncio.AbstractServer | None] = [None] * len(self.station.arms)
         self._timer: TimerFd | None = None
         self._armed: float | None = None
+        """The deadline the timer is armed for as a one-shot (None: not armed as one)."""
+        self._grid: tuple[float, float] | None = None
+        """The tick grid the timer fires on as a periodic timer (None: not periodic)."""
+        period_ns = 1e9 / config.rate_hz
+        self._periodic = abs(period_ns - round(period_ns)) < 1e-6
+        """Whether the kernel can keep the tick grid itself: its interval is whole
+        nanoseconds, so the timer's expiries and the station's ticks never drift apart."""
         self._logs: dict[str, RateLimitedLog] = {}
         self._moving: set[asyncio.Task[None]] = set()
         self._stopped = asyncio.Event()
@@ -180,7 +187,7 @@ class Daemon:
     def _on_timer(self) -> None:
         assert self._timer is not None
         if self._timer.expirations():
-            self._armed = None  # it fired: a one-shot timer is disarmed now
+            self._armed = None  # if it was a one-shot, it is disarmed now
             self.station.handle_timer(monotonic())
             self.transmit()
 
@@ -219,13 +226,29 @@ class Daemon:
         if self.lab.subscribers:
             self.lab.flush()
         if self._timer is not None:
-            deadline = station.get_timer()
-            if deadline != self._armed:  # a timerfd_settime per datagram is measurable
-                self._armed = deadline
-                if deadline is None:
-                    self._timer.disarm()
-                else:
-                    self._timer.arm(deadline)
+            self._rearm(station.get_timer())
+
+    def _rearm(self, deadline: float | None) -> None:
+        """Set the timer for `deadline`, with as few `timerfd_settime` calls as it can: one
+        costs some 5 µs warm and several times that after the loop slept, and a loop that
+        re-armed on every tick and datagram paid it 500 times a second and more.
+
+        When the deadline is the next tick, the timer is made periodic on the tick grid and
+        then left alone: the kernel re-arms it. A release or a held request due before the
+        next tick takes a one-shot, and the next call puts the timer back on the grid."""
+        timer, station = self._timer, self.station
+        assert timer is not None
+        if deadline is None:
+            if self._armed is not None or self._grid is not None:
+                timer.disarm()
+            self._armed = self._grid = None
+        elif self._periodic and deadline == station.next_tick_s:
+            if self._grid != station.tick_grid or self._armed is not None:
+                self._grid, self._armed = station.tick_grid, None
+                timer.arm(deadline, station.period_s)
+        elif deadline != self._armed:
+            self._armed, self._grid = deadline, None
+            timer.arm(deadline)
 
     def _log(self, event: Log) -> None:
         limiter = self._logs.get(event.arm)
