@@ -14,7 +14,7 @@ import numpy as np
 
 from protocol.description import ArmDescription, standard_wxai_v0
 from protocol.lab import ImpairmentSpec
-from protocol.model import ArmDynamics, PlantExtras
+from protocol.model import PlantExtras
 from protocol.wire import JointCharacteristic
 
 from ..config import ArmConfig, DaemonConfig
@@ -23,7 +23,7 @@ from .configuration import FirmwareSettings
 from .events import Event
 from .firmware import Firmware, UnitInertia
 from .impairment import ImpairedLink
-from .plants import DoubleIntegratorPlant, MujocoPlant
+from .plants import DoubleIntegratorPlant, FirmwareDynamics, MujocoPlant
 
 STICTION_MARGIN = 1.1
 STICTION_FLOOR = (0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.3)
@@ -81,7 +81,7 @@ def build_arm(
         coulomb = np.array([c.friction_coulomb_coef for c in boot.joint_characteristics])
         extras = wxai_extras(boot, cfg.payload_kg, daemon.rate_hz)
         plant = MujocoPlant(boot, extras, coulomb_coef=coulomb)
-        factory = ArmDynamics
+        factory = FirmwareDynamics
     firmware = Firmware(boot, plant, factory, settings, rng, now=now, factory_ip=cfg.ip)
     uplink, downlink = make_links(daemon.seed, index, cfg.uplink, cfg.downlink)
     queue = deque() if events is None else events

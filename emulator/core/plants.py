@@ -11,7 +11,7 @@ from typing import Protocol
 import numpy as np
 
 from protocol.description import ArmDescription
-from protocol.model import FINGER_JOINTS, JOINT_NAMES, PlantExtras, build_model
+from protocol.model import FINGER_JOINTS, JOINT_NAMES, ArmDynamics, PlantExtras, build_model
 
 from .cascade import compiled
 
@@ -53,6 +53,8 @@ class DoubleIntegratorPlant:
         self.qd = np.zeros(NUM_JOINTS)
         self.external = np.zeros(NUM_JOINTS)
         self.reset(q0)
+        zero = np.zeros(NUM_JOINTS)  # compiled (or loaded from numba's cache) now, not mid-loop
+        _integrate(zero, zero.copy(), zero, zero, 0.0)
 
     def reset(self, q0: np.ndarray | None = None) -> None:
         self.q[:] = 0.0 if q0 is None else q0
@@ -60,9 +62,7 @@ class DoubleIntegratorPlant:
         self.external[:] = 0.0
 
     def step(self, effort: np.ndarray, dt: float) -> None:
-        accel = effort + self.external
-        self.q += self.qd * dt + 0.5 * accel * dt * dt
-        self.qd += accel * dt
+        _integrate(self.q, self.qd, effort, self.external, dt)
 
     def gravity_truth(self) -> np.ndarray:
         return np.zeros(NUM_JOINTS)
@@ -70,6 +70,39 @@ class DoubleIntegratorPlant:
     def pin(self, joints: list[int], q: np.ndarray) -> None:
         self.q[joints] = q
         self.qd[joints] = 0.0
+
+
+@compiled
+def _integrate(q: np.ndarray, qd: np.ndarray, effort: np.ndarray, external: np.ndarray,
+               dt: float) -> None:  # fmt: skip
+    """The double integrator's exact step under a constant acceleration (a compiled loop:
+    as numpy it was seven calls, 5 µs a step)."""
+    for j in range(q.shape[0]):
+        a = effort[j] + external[j]
+        q[j] += qd[j] * dt + 0.5 * a * dt * dt
+        qd[j] += a * dt
+
+
+@compiled
+def _spread(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, qpos: np.ndarray,
+            qvel: np.ndarray, qacc: np.ndarray) -> None:  # fmt: skip
+    """The wire's seven joints into MuJoCo's eight coordinates, the right finger mirroring the
+    left (as three numpy slices and items it cost 4 µs a tick)."""
+    for j in range(7):
+        qpos[j], qvel[j], qacc[j] = q[j], qd[j], qdd[j]
+    qpos[7], qvel[7], qacc[7] = q[6], qd[6], qdd[6]
+
+
+class FirmwareDynamics(ArmDynamics):
+    """The controller's model of the arm (`ArmDynamics`), its state loaded by a compiled loop."""
+
+    def __init__(self, description: ArmDescription, extras: PlantExtras | None = None) -> None:
+        super().__init__(description, extras)
+        zero = np.zeros(NUM_JOINTS)
+        self._load(zero, zero, zero)  # compiled now, not on the loop's first tick
+
+    def _load(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        _spread(q, qd, qdd, *self._state)
 
 
 @compiled

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from emulator.core import cascade
+from emulator.core import cascade, plants
 from emulator.core.cascade import KP_POS, S_TARGET, S_V_FF, V_CLIP
 from emulator.core.drives import NUM_JOINTS, JointTables, ModeGains
 from harness.inprocess import daemon
@@ -145,3 +145,40 @@ async def test_a_daemon_whose_loops_numba_cannot_cache_says_so(
             pass
     said = [r.getMessage() for r in caplog.records if getattr(r, "event", "") == "numba_cache"]
     assert len(said) == 1 and "NUMBA_CACHE_DIR" in said[0]
+
+
+finite = st.floats(min_value=-1e3, max_value=1e3).map(float)
+finite_joints = st.lists(finite, min_size=NUM_JOINTS, max_size=NUM_JOINTS).map(np.array)
+
+
+@settings(max_examples=100, deadline=None)
+@given(q=finite_joints, qd=finite_joints, effort=finite_joints, external=finite_joints)
+def test_the_double_integrator_steps_exactly_under_a_constant_acceleration(
+    q: np.ndarray, qd: np.ndarray, effort: np.ndarray, external: np.ndarray
+) -> None:
+    dt = 0.001
+    a = effort + external
+    *_, mine, theirs = both(plants._integrate, q, qd, effort, external, dt)
+    assert_same(mine, theirs)
+    np.testing.assert_allclose(mine[0], q + qd * dt + 0.5 * a * dt * dt, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(mine[1], qd + a * dt, rtol=1e-12, atol=1e-12)
+
+
+@settings(max_examples=100, deadline=None)
+@given(q=joint_values, qd=joint_values, qdd=joint_values)
+def test_the_firmware_model_takes_the_wire_joints_with_the_right_finger_mirrored(
+    q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
+) -> None:
+    *_, mine, theirs = both(plants._spread, q, qd, qdd, *np.zeros((3, 8)))
+    assert_same(mine, theirs)
+    for got, wire in zip(mine[3:], (q, qd, qdd), strict=True):
+        np.testing.assert_array_equal(got, np.append(wire, wire[6]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(total=joint_values, x=joint_values)
+def test_the_mean_square_effort_accumulates_each_square(total: np.ndarray, x: np.ndarray) -> None:
+    with np.errstate(all="ignore"):
+        *_, mine, theirs = both(cascade.add_square, total, x)
+        assert_same(mine, theirs)
+        np.testing.assert_array_equal(mine[0], total + x**2)
