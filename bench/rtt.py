@@ -42,8 +42,11 @@ SIM_VERSION = "0.2.3"
 WARMUP_S = 0.3
 BLOCK_CAP = 200_000
 TIMEOUT_S = 1.0
-TARGET_P50 = 1.5
-TARGET_P99 = 2.0
+TARGET_P50 = 1.3
+TARGET_P99 = 1.5
+TARGET_CPU = 1.5
+"""The emulator against the echo, as ratios: round trip p50 and p99, and server CPU per round
+trip (what the core redesign was accepted on)."""
 """Addresses are searched from 127.0.0.63 on (tick_timing uses .61 and .62)."""
 
 NAMES = {
@@ -242,10 +245,16 @@ def _ratio_row(name: str, num: Row, den: Row, targets: bool) -> Row:
         "kind": "ratio",
         "p50": ratio(num.get("rtt_ms_p50"), den.get("rtt_ms_p50")),
         "p99": ratio(num.get("rtt_ms_p99"), den.get("rtt_ms_p99")),
+        "cpu": ratio(num.get("server_cpu_us_per_rt"), den.get("server_cpu_us_per_rt")),
     }
     if targets and row["p50"] is not None and row["p99"] is not None:
         row["target_p50"], row["target_p99"] = TARGET_P50, TARGET_P99
-        row["meets_target"] = bool(row["p50"] <= TARGET_P50 and row["p99"] <= TARGET_P99)
+        row["target_cpu"] = TARGET_CPU
+        row["meets_target"] = bool(
+            row["p50"] <= TARGET_P50
+            and row["p99"] <= TARGET_P99
+            and (row["cpu"] is None or row["cpu"] <= TARGET_CPU)
+        )
     elif not targets and row["p50"] is not None and row["p99"] is not None:
         row["meets_target"] = bool(row["p50"] < 1.0 and row["p99"] < 1.0)
     return row
@@ -295,7 +304,11 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
             note = ""
             if "target_p50" in row:
                 ok = "met" if row["meets_target"] else "NOT met"
-                note = f"{'':>17}  target p50 ≤ {TARGET_P50:g}×, p99 ≤ {TARGET_P99:g}× {ok}"
+                cpu = f"server CPU {row['cpu']:.2f}×; " if row.get("cpu") is not None else ""
+                note = (
+                    f"{'':>17}  {cpu}target p50 ≤ {TARGET_P50:g}×, p99 ≤ {TARGET_P99:g}×, "
+                    f"CPU ≤ {TARGET_CPU:g}× {ok}"
+                )
             elif "meets_target" in row:
                 ok = "met" if row["meets_target"] else "NOT met"
                 note = f"{'':>17}  target below trossen-arm-sim's {ok}"
