@@ -455,12 +455,18 @@ def _cpu_parts(rows: list[Row]) -> list[str]:
     per_tick = PERIOD_S * 1e6
     wake, daemon = floor["cores"] * per_tick, idle["cores"] * per_tick
     paced, back_to_back = bare["paced_tick_us_mean"], warm["mean_us"]
+    rest = daemon - wake - paced
+    why = (
+        "the shell's transmit and timer, the lab"
+        if rest >= 0
+        else "below zero: the parts ran one after another on a shared machine, and its speed "
+        "moved between them"
+    )
     return [
         f"CPU per 2 ms tick (wxai, no client): the idle daemon {daemon:.0f} µs = a wake-up "
         f"{wake:.0f} (the bare loop with no work) + the tick paced {paced:.0f} "
         f"({paced / back_to_back:.1f}× its {back_to_back:.0f} back to back: cold caches after "
-        f"the wait) + the rest "
-        f"{daemon - wake - paced:.0f} (the shell's transmit and timer, the lab)"
+        f"the wait) + the rest {rest:.0f} ({why})"
     ]
 
 
