@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import struct
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from ipaddress import IPv4Address
 from typing import Any, Protocol
@@ -410,7 +411,15 @@ class Firmware:
         return self.config.modes
 
     def tick(self, now: float) -> None:
-        """One control period starting at `now`; the sample it produces is due at now + period.
+        """One control period starting at `now`; the sample it produces is due at now + period."""
+        for _ in self.tick_steps(now):
+            pass
+
+    def tick_steps(self, now: float) -> Iterator[None]:
+        """`tick` in steps, one per drive substep: between two, the shell may answer the
+        datagrams that arrived meanwhile. What a datagram reads and writes (the published
+        sample, the pending input) is not what a tick in progress uses (its command was taken
+        at its start), so answering mid-tick changes no value, only how long a reply waits.
 
         The loop's hot path (500 times a second per arm): what depends only on the
         configuration, the settings or the modes is worked out when they change, not here."""
@@ -437,6 +446,7 @@ class Firmware:
         effort_sum: np.ndarray | None = None
         for k in range(substeps):
             if k:
+                yield
                 q, qd = self._measure(t)
             effort = drives.effort(t, gains, modes, q, qd, out_scale)
             for j in faults.free_spin:

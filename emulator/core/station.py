@@ -20,6 +20,7 @@ import itertools
 import logging
 import math
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -143,6 +144,13 @@ class Station:
         """Realtime: every tick due by `now` (at most MAX_CATCH_UP; the rest are dropped and
         counted, as a stalled firmware loses that time), every release due, the held
         configuration requests whose turn has come."""
+        for _ in self.timer_steps(now):
+            pass
+
+    def timer_steps(self, now: float) -> Iterator[None]:
+        """`handle_timer` in steps (each arm's drive substeps, `Firmware.tick_steps`): between
+        two the shell may hand in the datagrams that arrived meanwhile, and send their
+        replies, so that a datagram that lands during a tick is answered within it."""
         if self.virtual:
             return
         period = self.period_s
@@ -156,7 +164,7 @@ class Station:
             self.timing.skipped += skipped
             for _ in range(due - skipped):
                 nominal = self._t0 + self.tick_index * period
-                self._tick(nominal)
+                yield from self._tick_steps(nominal)
             self.timing.record(now - nominal, due - 1)
         self.now_s = max(self.now_s, now)
         self._release(now)
@@ -181,11 +189,15 @@ class Station:
         self._release(target)
 
     def _tick(self, t: float) -> None:
+        for _ in self._tick_steps(t):
+            pass
+
+    def _tick_steps(self, t: float) -> Iterator[None]:
         self._release(t)
         for arm in self.arms:
             fw = arm.firmware
             fw.publish(t)  # the previous tick's sample is due now: replies carry it from here
-            fw.tick(t)
+            yield from fw.tick_steps(t)
         self.tick_index += 1
         if self.subscriptions:
             tick_records(self.subscriptions, t, self.timing, self.arms)

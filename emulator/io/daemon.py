@@ -3,7 +3,8 @@
 Everything that decides anything lives in `emulator.core`; this module reads sockets, tells
 the station what arrived and when, then `transmit()`s what the station wants sent and
 re-arms its one timer from `get_timer()`. A datagram's path: socket → `receive_datagram` →
-`transmit` → socket.
+`transmit` → socket. The timer runs the station's ticks step by step (`timer_steps`), and
+between two steps the shell answers what its drivers sent meanwhile, the same path.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from ..core.arm import Address, ArmCore
 from .lab_server import LabServer
 from .logs import RateLimitedLog
 from .tcp import TcpSession
-from .udp import UdpEndpoint
+from .udp import DriverSockets, UdpEndpoint
 
 log = logging.getLogger("emulator")
 READER_BATCH = 16
@@ -41,6 +42,7 @@ class Daemon:
         self.sessions: dict[int, TcpSession] = {}
         self.lab = LabServer(self)
         self._udp: list[UdpEndpoint | None] = [None] * len(self.station.arms)
+        self._drivers = DriverSockets()
         self._servers: list[asyncio.AbstractServer] = []
         self._tcp: list[asyncio.AbstractServer | None] = [None] * len(self.station.arms)
         self._timer: TimerFd | None = None
@@ -79,6 +81,8 @@ class Daemon:
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
+        if self._drivers.closed:  # stopped before: started again
+            self._drivers = DriverSockets()
         for arm in self.arms:
             await self._serve_arm(arm, arm.ip)
         if self.config.lab_enabled:
@@ -124,7 +128,8 @@ class Daemon:
         the address and the port: a person reads it, not an errno)."""
         port = self.config.udp_port
         try:
-            udp = UdpEndpoint(ip, port, functools.partial(self._datagram, index), self._batch)
+            on_datagram = functools.partial(self._datagram, index)
+            udp = UdpEndpoint(ip, port, on_datagram, self._batch, self._drivers)
         except OSError as exc:
             raise _unbindable(exc, ip, f"UDP {port}") from exc
         try:
@@ -161,6 +166,7 @@ class Daemon:
             if udp is not None:
                 udp.close()
         self._udp = [None] * len(self.arms)
+        self._drivers.close()
         for server in self._servers:
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(server.wait_closed(), 0.5)
@@ -188,7 +194,13 @@ class Daemon:
         assert self._timer is not None
         if self._timer.expirations():
             self._armed = None  # if it was a one-shot, it is disarmed now
-            self.station.handle_timer(monotonic())
+            # Between a tick's steps, what the drivers sent meanwhile is answered: a tick
+            # takes a tenth of a period or more, and a datagram that waited for all of it was
+            # the round trip's tail (p99 1.8× the bare echo's; 1.2–1.5× answered mid-tick).
+            for _ in self.station.timer_steps(monotonic()):
+                if self._drivers.drain_waiting():
+                    self.lab.arrivals.set()
+                    self._send_datagrams()
             self.transmit()
 
     def run_until(self, target: float) -> None:
@@ -201,11 +213,7 @@ class Daemon:
     def transmit(self) -> None:
         """Send what the station wants sent, act on its events, re-arm the timer."""
         station = self.station
-        udp = self._udp
-        for index, data, address in station.datagrams_to_send():
-            endpoint = udp[index]
-            if endpoint is not None:
-                endpoint.sendto(data, address)
+        self._send_datagrams()
         for conn, tcp in list(self.sessions.items()):
             data = station.data_to_send(conn)
             if data:
@@ -214,7 +222,7 @@ class Daemon:
             if isinstance(event, Log):
                 self._log(event)
             elif isinstance(event, EndpointChanged):
-                endpoint = udp[event.arm]
+                endpoint = self._udp[event.arm]
                 if endpoint is not None:
                     endpoint.follow(event.endpoint)
             elif isinstance(event, CloseConnection):
@@ -249,6 +257,13 @@ class Daemon:
         elif deadline != self._armed:
             self._armed, self._grid = deadline, None
             timer.arm(deadline)
+
+    def _send_datagrams(self) -> None:
+        udp = self._udp
+        for index, data, address in self.station.datagrams_to_send():
+            endpoint = udp[index]
+            if endpoint is not None:
+                endpoint.sendto(data, address)
 
     def _log(self, event: Log) -> None:
         limiter = self._logs.get(event.arm)

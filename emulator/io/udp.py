@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import select
 import socket
 from collections.abc import Callable
 
@@ -42,6 +43,47 @@ def _claim(ip: str, port: int) -> int:
         return int(probe.getsockname()[1])
 
 
+class DriverSockets:
+    """Which arms' drivers have datagrams waiting, for every arm in one syscall.
+
+    The daemon asks in the middle of each tick, to answer them there rather than after the
+    tick. A non-blocking read per arm would ask the same, but a read that finds nothing
+    raises in Python, which on a loop that has just woken costs some 20 µs per arm per tick;
+    a zero-timeout epoll costs one syscall for all of them. Each endpoint keeps its driver's
+    socket registered here: the connected one once a handshake names the driver, the open
+    one before."""
+
+    def __init__(self) -> None:
+        self._epoll = select.epoll()
+        self._endpoints: dict[int, UdpEndpoint] = {}
+
+    def watch(self, sock: socket.socket, endpoint: UdpEndpoint) -> None:
+        self._epoll.register(sock.fileno(), select.EPOLLIN)
+        self._endpoints[sock.fileno()] = endpoint
+
+    def unwatch(self, sock: socket.socket) -> None:
+        if self._endpoints.pop(sock.fileno(), None) is not None:
+            self._epoll.unregister(sock.fileno())
+
+    def drain_waiting(self) -> int:
+        """Hand on what every driver's socket holds now, without the endpoints' `on_batch`
+        (the caller sends the replies); how many datagrams that was."""
+        count = 0
+        for fd, _ in self._epoll.poll(0):
+            endpoint = self._endpoints.get(fd)
+            if endpoint is not None:
+                count += endpoint.drain_driver()
+        return count
+
+    @property
+    def closed(self) -> bool:
+        return self._epoll.closed
+
+    def close(self) -> None:
+        self._epoll.close()
+        self._endpoints.clear()
+
+
 class UdpEndpoint:
     """The arm's real-time port: `drain` hands each datagram to `on_datagram(data, source)`."""
 
@@ -51,6 +93,7 @@ class UdpEndpoint:
         port: int,
         on_datagram: Callable[[bytes, Address], None],
         on_batch: Callable[[], None],
+        drivers: DriverSockets | None = None,
     ) -> None:
         self.ip = ip
         self.port = _claim(ip, port)
@@ -63,6 +106,9 @@ class UdpEndpoint:
         self._connected: socket.socket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._batch = 4096
+        self._drivers = drivers
+        if drivers is not None:
+            drivers.watch(self.sock, self)
 
     def start(self, loop: asyncio.AbstractEventLoop, batch: int) -> None:
         """Read on every wake-up, at most `batch` datagrams (the reader is level-triggered)."""
@@ -87,8 +133,11 @@ class UdpEndpoint:
         self._connected, self.peer = sock, endpoint
         if self._loop is not None:
             self._loop.add_reader(sock.fileno(), self._drain_connected)
+        if self._drivers is not None:
+            self._drivers.unwatch(self.sock)
+            self._drivers.watch(sock, self)
 
-    def drain(self, limit: int = 4096, *, open_socket: bool = True) -> int:
+    def drain(self, limit: int = 4096, *, open_socket: bool = True, notify: bool = True) -> int:
         """Handle the datagrams already queued (at most `limit`, the driver's first).
 
         The connected socket's own wake-up reads only it: the open one has its own reader,
@@ -99,12 +148,17 @@ class UdpEndpoint:
             count = self._read(self._connected, limit)
         if open_socket:
             count += self._read(self.sock, limit - count)
-        if count:
+        if count and notify:
             self._on_batch()
         return count
 
     def _drain_connected(self) -> None:
         self.drain(self._batch, open_socket=False)
+
+    def drain_driver(self) -> int:
+        """What the driver's own socket holds now (the open one's before a handshake names
+        it), without `on_batch`."""
+        return self.drain(self._batch, open_socket=self._connected is None, notify=False)
 
     def _read(self, sock: socket.socket, limit: int) -> int:
         count = errors = 0
@@ -135,6 +189,10 @@ class UdpEndpoint:
             self._read(sock, 4096)  # what it still holds arrived before the change
         if self._loop is not None:
             self._loop.remove_reader(sock.fileno())
+        if self._drivers is not None:
+            self._drivers.unwatch(sock)
+            if read_rest:  # not closing: the open socket serves the driver again
+                self._drivers.watch(self.sock, self)
         sock.close()
 
     def close(self) -> None:
@@ -142,4 +200,6 @@ class UdpEndpoint:
         if self._loop is not None:
             with contextlib.suppress(ValueError, OSError):
                 self._loop.remove_reader(self.sock.fileno())
+        if self._drivers is not None:
+            self._drivers.unwatch(self.sock)
         self.sock.close()

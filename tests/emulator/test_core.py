@@ -207,6 +207,42 @@ def test_realtime_ticks_follow_the_clock_and_a_stall_is_counted() -> None:
     assert w.station.get_timer() == pytest.approx(10.102)
 
 
+def test_a_ticks_steps_are_its_arms_drive_substeps() -> None:
+    w = Wire("--plant", "double-integrator", "--arm-ip", "127.0.0.2")  # two arms
+    w.station.start(0.0)
+    assert len(list(w.station.timer_steps(0.0))) == 2, "one pause per arm, between its substeps"
+    assert len(list(w.station.timer_steps(0.0041))) == 4, "two ticks due"
+
+
+def test_a_datagram_answered_between_a_ticks_steps_is_answered_as_after_the_tick() -> None:
+    """The shell answers datagrams between a tick's steps (`timer_steps`): the reply carries
+    the sample published at the tick's start and the input takes effect from the next tick,
+    exactly as when the datagram is handed in after the tick."""
+
+    def run(mid_tick: bool) -> list[object]:
+        w = Wire("--plant", "double-integrator")
+        w.station.start(0.0)
+        w.modes(*(Mode.EFFORT,) * 7)
+        w.station.handle_timer(0.0)
+        inputs = tuple(JointInput.effort_command(1.0) for _ in range(7))
+        steps = w.station.timer_steps(0.002)
+        next(steps)
+        if mid_tick:
+            w.send(inputs, 0.0021)
+        for _ in steps:
+            pass
+        if not mid_tick:
+            w.send(inputs, 0.0021)
+        w.station.handle_timer(0.004)  # the input's first tick
+        w.station.handle_timer(0.006)
+        w.station.receive_datagram(b"\x01", DRIVER, 0.006)
+        return w.replies()
+
+    mid, after = run(True), run(False)
+    assert mid == after
+    assert mid[-1].joints[0].velocity > 0, "the input was applied"
+
+
 def test_a_reboot_closes_the_connection_and_a_new_manual_ip_moves_the_arm() -> None:
     w = Wire("--plant", "double-integrator", "--clock", "virtual")
     w.tcp(SetConfigurationRequest(A.MANUAL_IP, IPv4Address("127.0.9.9")))

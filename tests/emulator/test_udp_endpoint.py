@@ -11,7 +11,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from emulator.io.udp import Address, UdpEndpoint
+from emulator.io.udp import Address, DriverSockets, UdpEndpoint
 from hostio.ports import free_loopback
 
 STRANGER_DATAGRAMS = 20_000  # 20 000 × 200 B is far past the 1 MiB receive buffer
@@ -130,3 +130,33 @@ def test_the_driver_socket_alone_can_be_read(port: Port) -> None:
         while len(got) < 2:
             endpoint.drain()
         assert got[1] == (b"stranger", stranger.getsockname())
+
+
+def test_the_drivers_sockets_say_in_one_poll_what_the_driver_sent() -> None:
+    """Before a handshake the open socket is the driver's; after it, the connected one, and a
+    stranger's datagram waits for the open socket's own reader. No `on_batch`: the daemon
+    sends the replies itself between a tick's steps."""
+    drivers, got, batches = DriverSockets(), [], []
+    endpoint = UdpEndpoint(
+        free_loopback(), 0, lambda d, a: got.append(d), lambda: batches.append(1), drivers
+    )
+    to = (endpoint.ip, endpoint.port)
+    try:
+        with client() as driver, client() as stranger:
+            assert drivers.drain_waiting() == 0
+            driver.sendto(b"before", to)
+            assert drivers.drain_waiting() == 1 and got == [b"before"]
+            endpoint.follow(driver.getsockname())
+            stranger.sendto(b"stranger", to)
+            driver.sendto(b"after", to)
+            assert drivers.drain_waiting() == 1 and got[-1] == b"after"
+            assert endpoint.drain() == 1 and got[-1] == b"stranger", "left to the open reader"
+            endpoint.follow(None)
+            driver.sendto(b"again", to)
+            assert drivers.drain_waiting() == 1 and got[-1] == b"again"
+            assert batches == [1], "only the open reader's drain announced a batch"
+    finally:
+        endpoint.close()
+    assert drivers.drain_waiting() == 0
+    drivers.close()
+    assert drivers.closed
