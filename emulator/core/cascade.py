@@ -204,6 +204,26 @@ def pack_joints(q: np.ndarray, qd: np.ndarray, effort: np.ndarray, external: np.
 
 
 @compiled
+def encoders(q_true: np.ndarray, qd_true: np.ndarray, offset: np.ndarray, bias: np.ndarray,
+             q: np.ndarray, qd: np.ndarray) -> None:  # fmt: skip
+    """What the encoders read, into `q` and `qd`: the true position less the calibration
+    offset plus an injected bias; the true velocity."""
+    for j in range(q.shape[0]):
+        q[j] = q_true[j] - offset[j] + bias[j]
+        qd[j] = qd_true[j]
+
+
+@compiled
+def report(applied: np.ndarray, scale: np.ndarray, compensation: np.ndarray,
+           reported: np.ndarray, external: np.ndarray) -> None:  # fmt: skip
+    """The efforts a sample reports: the applied effort as the firmware's calibration sees it,
+    and what of it is not the firmware's own compensation (the external effort)."""
+    for j in range(applied.shape[0]):
+        reported[j] = applied[j] * scale[j]
+        external[j] = reported[j] - compensation[j]
+
+
+@compiled
 def add_square(total: np.ndarray, x: np.ndarray) -> None:
     """`total += x²`, element by element (the temperatures' running mean square effort)."""
     for j in range(x.shape[0]):
@@ -228,6 +248,8 @@ def compile_all() -> None:
     first_limit(t, modes, v, v, v)
     pack_joints(v, v, v, v, two, np.zeros((n, 6), dtype=np.float32))
     add_square(v.copy(), v)
+    encoders(v, v, v, v, v.copy(), v.copy())
+    report(v, v, v, v.copy(), v.copy())
     _compiled = True
 
 

@@ -44,7 +44,7 @@ from protocol.wire import (
     UpdateDefaultEepromRequest,
 )
 
-from .cascade import pack_joints
+from .cascade import encoders, pack_joints, report
 from .configuration import (
     DESCRIPTION_ADDRESSES,
     NETWORK,
@@ -398,11 +398,12 @@ class Firmware:
         return self._measure(self.tables)
 
     def _measure(self, t: JointTables) -> tuple[np.ndarray, np.ndarray]:
-        faults = self.faults
-        q = self.plant.q - t.offset + faults.encoder_bias
+        faults, plant = self.faults, self.plant
+        q, qd = np.empty(NUM_JOINTS), np.empty(NUM_JOINTS)
+        encoders(plant.q, plant.qd, t.offset, faults.encoder_bias, q, qd)
         if faults.noisy:
             q = q + self.rng.normal(0.0, 1.0, NUM_JOINTS) * faults.encoder_noise_std
-        return q, self.plant.qd.copy()
+        return q, qd
 
     def effective_modes(self) -> tuple[Mode, ...]:
         """The modes the joints are really in: all idle while an error is latched."""
@@ -519,5 +520,6 @@ class Firmware:
 
     def _sample(self, at_s: float, t: JointTables | None = None) -> None:
         q, qd = self._measure(t or self.tables)
-        reported = self.applied_effort * self._report_scale
-        self._pending = (at_s, q, qd, reported, reported - self.compensation, self.thermal.snapshot)
+        reported, external = np.empty(NUM_JOINTS), np.empty(NUM_JOINTS)
+        report(self.applied_effort, self._report_scale, self.compensation, reported, external)
+        self._pending = (at_s, q, qd, reported, external, self.thermal.snapshot)

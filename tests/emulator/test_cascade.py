@@ -182,3 +182,29 @@ def test_the_mean_square_effort_accumulates_each_square(total: np.ndarray, x: np
         *_, mine, theirs = both(cascade.add_square, total, x)
         assert_same(mine, theirs)
         np.testing.assert_array_equal(mine[0], total + x**2)
+
+
+@settings(max_examples=100, deadline=None)
+@given(q=joint_values, qd=joint_values, offset=joint_values, bias=joint_values)
+def test_the_encoders_read_the_true_state_less_the_offset_plus_the_bias(
+    q: np.ndarray, qd: np.ndarray, offset: np.ndarray, bias: np.ndarray
+) -> None:
+    with np.errstate(all="ignore"):
+        args = (q, qd, offset, bias, np.zeros(NUM_JOINTS), np.zeros(NUM_JOINTS))
+        *_, mine, theirs = both(cascade.encoders, *args)
+        assert_same(mine, theirs)
+        np.testing.assert_array_equal(mine[4], q - offset + bias)
+    np.testing.assert_array_equal(mine[5], qd)
+
+
+@settings(max_examples=100, deadline=None)
+@given(applied=joint_values, scale=joint_values, compensation=joint_values)
+def test_a_sample_reports_the_calibrated_effort_and_what_is_not_compensation(
+    applied: np.ndarray, scale: np.ndarray, compensation: np.ndarray
+) -> None:
+    with np.errstate(all="ignore"):
+        out = (np.zeros(NUM_JOINTS), np.zeros(NUM_JOINTS))
+        *_, mine, theirs = both(cascade.report, applied, scale, compensation, *out)
+        assert_same(mine, theirs)
+        np.testing.assert_array_equal(mine[3], applied * scale)
+        np.testing.assert_array_equal(mine[4], applied * scale - compensation)
