@@ -421,6 +421,8 @@ class Firmware:
         datagrams that arrived meanwhile. What a datagram reads and writes (the published
         sample, the pending input) is not what a tick in progress uses (its command was taken
         at its start), so answering mid-tick changes no value, only how long a reply waits.
+        The exception is a datagram that latches an error: it resets the drives at once, and
+        the tick's remaining substeps start from that, as a fault in mid-period would.
 
         The loop's hot path (500 times a second per arm): what depends only on the
         configuration, the settings or the modes is worked out when they change, not here."""
