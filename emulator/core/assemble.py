@@ -21,9 +21,9 @@ from ..config import ArmConfig, DaemonConfig
 from .arm import ArmCore, Datagram
 from .configuration import FirmwareSettings
 from .events import Event
-from .firmware import Firmware, UnitInertia
+from .firmware import Firmware
 from .impairment import ImpairedLink
-from .plants import DoubleIntegratorPlant, FirmwareDynamics, MujocoPlant
+from .plants import DoubleIntegratorPlant, FirmwareDynamics, MujocoPlant, UnitInertia
 
 STICTION_MARGIN = 1.1
 STICTION_FLOOR = (0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.3)

@@ -20,7 +20,7 @@ from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from ipaddress import IPv4Address
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -56,25 +56,12 @@ from .configuration import (
 from .drives import Drives, JointTables, ModeGains
 from .faults import Faults
 from .inputs import InputCheck, refusal
-from .plants import NUM_JOINTS, Plant
+from .plants import NUM_JOINTS, Dynamics, Plant
 from .protection import Thermal, limit_exceeded
 
 A = ConfigurationAddress
 LOG_LINES = 64
 _HEADER = struct.Struct("<BI4xQ")  # error state, output id, padding, timestamp µs
-
-
-class Dynamics(Protocol):
-    """The firmware's belief about the arm: inverse dynamics at the measured state."""
-
-    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray: ...
-
-
-class UnitInertia:
-    """The double integrator's dynamics: τ = q̈ (no gravity, no coupling)."""
-
-    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        return np.array(qdd, dtype=float)
 
 
 @dataclass

@@ -83,6 +83,20 @@ def _integrate(q: np.ndarray, qd: np.ndarray, effort: np.ndarray, external: np.n
         qd[j] += a * dt
 
 
+class Dynamics(Protocol):
+    """The firmware's belief about the arm: inverse dynamics at the measured state."""
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray: ...
+
+
+class UnitInertia:
+    """The double integrator's dynamics, as its firmware knows it: τ = q̈ (no gravity, no
+    coupling)."""
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        return np.array(qdd, dtype=float)
+
+
 @compiled
 def _spread(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, qpos: np.ndarray,
             qvel: np.ndarray, qacc: np.ndarray) -> None:  # fmt: skip
