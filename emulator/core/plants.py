@@ -218,7 +218,7 @@ class MujocoPlant:
         mj_step, model, d = self._mujoco.mj_step, self.model, self.data
         for _ in range(max(1, round(dt / self._timestep))):
             mj_step(model, d)
-        _read_joints(self._qadr, self._dadr, *self._state, self.q, self.qd)
+        self._read()
 
     def pin(self, joints: list[int], q: np.ndarray) -> None:
         qpos, qvel = self.data.qpos, self.data.qvel
