@@ -23,6 +23,7 @@ from protocol.wire import ErrorState, RobotInput, RobotOutput
 
 from .driver import ArmDriver, ConnectionLost, Reception
 from .lab import LabClient
+from .tick_phase import TickGrid, tick_grid
 
 if TYPE_CHECKING:
     from .joint_control import CommandFifo
@@ -66,6 +67,8 @@ class Trace:
     error_state: ErrorState = ErrorState.NONE
     stopped: str | None = None
     """Why the safety envelope stopped the run (None: it ran its course)."""
+    phase_locked: bool = False
+    """Realtime: the host's ticks were put just after the controller's (`tick_phase`)."""
 
     def __post_init__(self) -> None:
         for watch in list(_trace_watchers):
@@ -152,6 +155,17 @@ async def fixed_rate(
         timer.close()
 
 
+PHASE_PROBES = 32
+"""Polls that date the controller's ticks, at least, and until they have seen four of its
+ticks: back to back on loopback one lands within a tenth of a millisecond after a tick."""
+PHASE_LEAD_S = 0.7e-3
+"""Where a host tick's poll lands in the controller's 2 ms period. After its tick the
+controller needs a moment to publish the new sample (its own wake-up lateness: this VM's p99 is
+0.1–0.6 ms); the command, sent once the poll's reply is in (a round trip and the controller's
+computation later, 0.2–0.4 ms here), must arrive before the next tick, with the rest of the
+period left for the host's own lateness."""
+
+
 @dataclass
 class HostLoop:
     driver: ArmDriver
@@ -169,6 +183,8 @@ class HostLoop:
     """Host-side command delay: each command leaves `fifo.ticks` host ticks after it was made."""
     guard: Guard | None = None
     """The safety envelope, checked on every observation before the controller runs."""
+    phase_lock: TickGrid | None = field(default=None, init=False)
+    """The controller's tick grid the last realtime run started on (None: any phase)."""
     _stale_run: int = field(default=0, init=False, repr=False)
 
     @property
@@ -276,16 +292,42 @@ class HostLoop:
             await self.lab.advance(self.period_s, expect_inputs=driver.stats.sent)
 
     async def _first_deadline(self) -> float:
-        """When the first realtime tick is due, on the monotonic clock (after priming).
+        """When the first realtime tick is due, on the monotonic clock (after priming): 20 ms
+        from now, moved to `PHASE_LEAD_S` after one of the controller's ticks when its grid
+        can be seen and the host's period is a whole number of its periods (`tick_phase`)."""
+        self.phase_lock = None
+        grid = await self._probe_grid()
+        start = time.monotonic() + 0.02
+        if grid is None:
+            return start
+        ratio = self.period_s / grid.period_s
+        if abs(ratio - round(ratio)) > 1e-3:
+            return start  # the phase would drift through the run: no point in setting it
+        self.phase_lock = grid
+        return grid.next_at(start, PHASE_LEAD_S)
 
-        20 ms from now; a loop that locks its phase to the controller's ticks overrides it.
-        """
-        return time.monotonic() + 0.02
+    async def _probe_grid(self) -> TickGrid | None:
+        """Polls back to back, each answered before the next: their send times and stamps."""
+        driver = self.driver
+        probes: list[tuple[float, int]] = []
+        while len(probes) < PHASE_PROBES or len({stamp for _, stamp in probes}) < 4:
+            if len(probes) >= 8 * PHASE_PROBES:
+                break  # a fast link and a slow controller: what there is will do, or not
+            driver.poll()
+            try:
+                got = await driver.wait_output(self.period_s)
+            except ConnectionLost:
+                break  # a lossy or slow link: start at any phase
+            if got.rtt_s is not None:
+                probes.append((got.received_s - got.rtt_s, got.output.timestamp_us))
+        driver.drain()
+        return tick_grid(probes)
 
     async def _run_realtime(self, steps: int, trace: Trace) -> None:
         driver = self.driver
         last: Reception | None = await self._prime()
         ticks = fixed_rate(self.period_s, steps, start_at=await self._first_deadline())
+        trace.phase_locked = self.phase_lock is not None
         async with contextlib.aclosing(ticks):
             async for k, late, missed in ticks:
                 trace.deadline_misses += missed

@@ -112,7 +112,7 @@ SETTLE_MAX_S = Setting(
 SETTLE_TOL_S = Setting(
     "settle_tol_s",
     float,
-    0.02,
+    0.01,
     "check: each step settles within this of the linear model's settling time (double "
     "integrator only)",
     "s",

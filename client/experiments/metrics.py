@@ -95,4 +95,5 @@ def host_timing(trace: Trace) -> dict[str, float | int]:
         "lateness_ms_p50": float(np.percentile(late, 50)),
         "lateness_ms_p99": float(np.percentile(late, 99)),
         "lateness_ms_max": float(late.max()),
+        "phase_locked": trace.phase_locked,
     }

@@ -41,11 +41,12 @@ from .session import Session, SessionError
 LESSON_R = (0.25, 0.015625, 0.0009765625)
 DOUBLE_INTEGRATOR_STEP = 0.05
 """The lesson's step (rad) on the double integrator."""
-SETTLE_TOL_S = 0.02
-"""Measured against modelled settling: two host ticks. The lesson prints settling to the 10 ms
-tick, and in realtime the command takes effect up to a firmware tick after its sample while
-the host's own timer may land a tick late (a realtime `mpc` run settled the Bryson gain in
-0.51 s against the lesson's 0.52 s)."""
+SETTLE_TOL_S = 0.01
+"""Measured against modelled settling: one host tick, the resolution the lesson prints settling
+to. In realtime the command takes effect at the controller's first tick after it lands, 2 ms
+after the sample it was computed from when the host's ticks sit just after the controller's
+(`client.tick_phase`); at a phase where the command lands just after a controller tick that
+becomes 4 ms, and the gentle step's 1 % settling comes a tick earlier (1.03 s, not 1.04)."""
 
 
 @dataclass(frozen=True)
@@ -239,11 +240,17 @@ def _arm_joint(session: Session, settings: SweepSettings) -> ArmJoint | None:
 def _timing(trace: Trace, so_far: dict[str, Any] | None = None) -> dict[str, Any]:
     """How well the host kept its period over a row's runs (realtime figures need it)."""
     late = max(trace.lateness_ms, default=0.0)
-    before = so_far or {"deadline_misses": 0, "stale_ticks": 0, "max_lateness_ms": 0.0}
+    before = so_far or {
+        "deadline_misses": 0,
+        "stale_ticks": 0,
+        "max_lateness_ms": 0.0,
+        "phase_locked": True,
+    }
     return {
         "deadline_misses": before["deadline_misses"] + trace.deadline_misses,
         "stale_ticks": before["stale_ticks"] + trace.stale_ticks,
         "max_lateness_ms": max(before["max_lateness_ms"], late),
+        "phase_locked": before["phase_locked"] and trace.phase_locked,
     }
 
 

@@ -24,12 +24,13 @@ from hostio.ports import free_port
 from tests.client.test_sweep import LESSON
 
 SETTLE_TOL_S = sweep.SETTLE_TOL_S + 1e-9
-"""The sweep's own check: two host ticks, with the float noise of a difference of figures
-printed to 0.01 s (|1.03 − 1.05| is 0.020000000000000018). One tick is not enough on a real
-link: the command takes effect after the round trip and up to a firmware tick (2 ms), later
-when the host's tick is late, and the R = 0.25 step's 1 % settling moves earlier with that
-delay: simulated at 10 ms sampling, 1.05 s with 0–1 ms, 1.04 s with 1.5–3 ms, 1.03 s with 4 ms
-(a CI run read 1.03 s, its sweep's own checks all passed)."""
+"""One host tick, as the sweep checks itself, with the float noise of a difference of figures
+printed to 0.01 s (|1.04 − 1.05| is 0.010000000000000009). It holds on a real link because the
+host loop puts its ticks just after the controller's (`client.tick_phase`): the command then
+acts 2 ms after its sample in every run, where a run at an unlucky phase waited 4 ms and
+settled the gentle step 20 ms early (simulated at 10 ms sampling: 1.05 s with 0–1 ms, 1.04 s
+with 1.5–3 ms, 1.03 s with 4 ms)."""
+HOST_TICK_S = 0.01
 DELAY_STEP_MS = 10
 
 
@@ -103,12 +104,12 @@ async def test_the_lesson_experiments_run_on_hardware_without_a_lab_op(tmp_path:
     bryson = json.loads((tmp_path / "bryson.json").read_text())
     assert round(bryson["step"]["peak_u"], 1) == 7.3
     # One realtime step on a shared 2-vCPU host: a burst of late ticks moves it by a tick or
-    # two (0.54 s seen under load); the sweep test below holds the sweep's two-tick figure.
+    # two (0.54 s seen under load); the sweep test below holds the sweep's one-tick figure.
     # More missed deadlines than this tolerance's four ticks can move it further: say so.
     timing = bryson["step"]["host_timing"]
     if timing["deadline_misses"] > 3 or timing["stale_ticks"] > STARVED_STALE_TICKS:
         pytest.skip(f"host starved during the bryson step, its settle not valid: {timing}")
-    assert abs(bryson["step"]["settle_s"] - 0.52) <= 2 * SETTLE_TOL_S, timing
+    assert abs(bryson["step"]["settle_s"] - 0.52) <= 4 * HOST_TICK_S + 1e-9, timing
 
 
 async def test_auto_picks_hardware_when_no_lab_answers(
@@ -210,6 +211,7 @@ async def test_sweep_on_hardware_with_the_delay_in_the_host(tmp_path: Path) -> N
         "host",
         "realtime",
     )
+    assert all(row["host_timing"]["phase_locked"] for row in result["rows"])
     assert_lesson(result)
     assert code == 0, [c for c in result["checks"] if not c["passed"]]
 
