@@ -137,8 +137,16 @@ docker-base:
 wheelhouse: $(STAMP)
 	PYTHON=$(PY) docker/build-wheelhouse.sh
 
+# A rebuild moves the tags to new images; the ones they named before are removed after it (with
+# the layers only they used), or every rebuild would leave a gigabyte or more behind. The build
+# cache is kept. An old image a stopped container still uses stays.
 docker-images:
-	$(COMPOSE_ENV) $(COMPOSE) $(COMPOSE_FILE_ARG) --profile test --profile rerun build
+	@old=$$(docker images --quiet --filter reference='inerve-hil/*' | sort -u); \
+	$(COMPOSE_ENV) $(COMPOSE) $(COMPOSE_FILE_ARG) --profile test --profile rerun build || exit 1; \
+	new=$$(docker images --quiet --filter reference='inerve-hil/*'); \
+	for id in $$old; do \
+		echo "$$new" | grep -qx "$$id" || docker rmi "$$id" >/dev/null 2>&1 || true; \
+	done
 
 compose-up:
 	$(COMPOSE_ENV) $(COMPOSE) $(COMPOSE_FILE_ARG) up --build --exit-code-from client
