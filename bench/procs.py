@@ -179,10 +179,12 @@ async def daemon(
     cpus: set[int] | None = None,
     stop_timeout_s: float = STOP_TIMEOUT_S,
 ) -> AsyncIterator[Daemon]:
-    """`python -m emulator` serving one arm per address (payload 0 kg), its lab on a free port."""
+    """`python -m emulator` serving one arm per address (payload 0 kg), its lab on a free port,
+    under the normal scheduler unless `extra` asks otherwise: the baselines it is compared with
+    (the bare timerfd loop, the echo server) run under it too."""
     port = free_port()
     argv = [sys.executable, "-m", "emulator", "--lab-port", str(port), "--plant", plant]
-    argv += ["--payload-kg", "0", *extra]
+    argv += ["--payload-kg", "0", "--rt-priority", "0", *extra]
     for ip in ips:
         argv += ["--arm-ip", ip]
     async with child("emulator", argv, _daemon_started, cpus, stop_timeout_s=stop_timeout_s) as c:

@@ -8,10 +8,11 @@ all four arms. After the drivers have configured and run for a warm-up, the lab'
 `status(reset_timing=True)` opens the daemon's timing window; it closes after the measurement.
 
 The figure is the daemon's tick lateness p99 as a ratio to a bare timerfd loop doing no work,
-measured in the same run, once under the normal scheduler and once with `--rt-priority 50`,
-and whether every driver call succeeded (a driver whose daemon thread saw no reply raises at
-its next call). Target: ratio ≤ 2 and no failed call. Beside it, the
-datagram rate the drivers reach (each `set_all_positions` with no goal time is one datagram)
+measured in the same run, once on the daemon's defaults (which take SCHED_FIFO 20 where the
+process may, as it may when the bench runs as root) and once with `--rt-priority 0`, the normal
+scheduler, and whether every driver call succeeded (a driver whose daemon thread saw no reply
+raises at its next call). Target: ratio ≤ 2 and no failed call. Beside it, the datagram rate
+the drivers reach (each `set_all_positions` with no goal time is one datagram)
 and the ticks the daemon missed: a p99 counts only the ticks that ran.
 """
 
@@ -25,6 +26,7 @@ import sys
 import time
 from typing import Any
 
+from emulator.settings import RT_AUTO
 from hostio.ports import free_loopbacks
 
 from . import HostLoad, Options, Row, register
@@ -35,8 +37,8 @@ ARMS = 4
 WARMUP_S = 2.0
 CONFIGURE_S = 30.0
 TARGET_RATIO = 2.0
-RT_PRIORITY = 50
-"""The second daemon's --rt-priority (ros2_control's controller manager asks for 50 too)."""
+PHASES = ((RT_AUTO, "the daemon's defaults"), (0, "--rt-priority 0"))
+"""Each phase's --rt-priority, and how the table names it."""
 
 WORKER = """
 import json, sys, time
@@ -84,12 +86,12 @@ async def _line(proc: subprocess.Popen[str], timeout_s: float) -> str:
     return line.strip()
 
 
-async def _phase(seconds: float, rt_priority: int = 0) -> Row:
+async def _phase(seconds: float, rt_priority: int, label: str) -> Row:
     from client.lab import LabClient
 
     ips = free_loopbacks(ARMS)
     host = HostLoad()
-    extra = ("--rt-priority", str(rt_priority)) if rt_priority else ()
+    extra = ("--rt-priority", str(rt_priority))
     async with daemon(ips, "wxai", extra, stop_timeout_s=3.0) as d:
         lab = await LabClient("127.0.0.1", d.lab_port).connect()
         workers = [_worker(ip, WARMUP_S + seconds) for ip in ips]
@@ -115,9 +117,10 @@ async def _phase(seconds: float, rt_priority: int = 0) -> Row:
         b["datagrams"]["in"] - a["datagrams"]["in"]
         for a, b in zip(start["arms"], end["arms"], strict=True)
     )
-    scheduler = f", SCHED_FIFO {end['rt_priority']}" if end.get("rt_priority") else ""
+    got = end.get("rt_priority", 0)
+    scheduler = f"SCHED_FIFO {got}" if got else "normal scheduler"
     return {
-        "name": f"{ARMS} arms, {ARMS} vendor drivers without sleeps{scheduler}",
+        "name": f"{ARMS} vendor drivers without sleeps, {label} ({scheduler})",
         "kind": "vendor_drivers",
         "rt_priority_asked": rt_priority,
         "rt_priority": end.get("rt_priority", 0),
@@ -137,7 +140,7 @@ async def _phase(seconds: float, rt_priority: int = 0) -> Row:
 
 async def _measure(opts: Options) -> list[Row]:
     base = await baseline_phase(BARE_NO_WORK, opts.seconds)
-    rows = [await _phase(opts.seconds), await _phase(opts.seconds, RT_PRIORITY)]
+    rows = [await _phase(opts.seconds, asked, label) for asked, label in PHASES]
     for row in rows:
         row["baseline_p99_ms"] = base["p99_ms"]
         row["p99_ratio"] = ratio(row["p99_ms"], base["p99_ms"])
@@ -171,14 +174,14 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
             f"{row['datagrams_in_per_s']:.0f} datagrams/s in, {row['missed']} of "
             f"{row['ticks'] + row['missed']} ticks missed (the bare loop {base['missed']})"
         )
-    if not phases[-1]["rt_priority"]:
+    if not phases[0]["rt_priority"]:
         lines.append(
-            f"(--rt-priority {RT_PRIORITY} was refused here: no root or CAP_SYS_NICE, so both "
+            "(SCHED_FIFO was refused here: no root, CAP_SYS_NICE or RLIMIT_RTPRIO, so both "
             "daemons ran under the normal scheduler)"
         )
     lines.append(
         "the drivers spin both cores: under the normal scheduler the daemon gets what is left; "
-        "with --rt-priority its loop preempts them, as a controller's own processor would"
+        "under SCHED_FIFO its loop preempts them, as a controller's own processor would"
     )
     return "\n".join(lines)
 

@@ -81,7 +81,8 @@ class DaemonConfig:
     udp_endpoint: str = UDP_ENDPOINT.default
     """"source": adopt the first datagram from the TCP peer's host, whatever its port says."""
     rt_priority: int = RT_PRIORITY.default
-    """1-99: the loop runs under SCHED_FIFO at this priority (0: the normal scheduler)."""
+    """1-99: the loop runs under SCHED_FIFO at this priority; 0: the normal scheduler; -1: the
+    default, SCHED_FIFO 20 where the process may have it."""
     tcp_port: int = 50001
     udp_port: int = 50000
 
@@ -267,9 +268,10 @@ def parser() -> argparse.ArgumentParser:
     )
     RT_PRIORITY.add_to(
         p,
-        help="SCHED_FIFO priority of the firmware's loop, 1-99, for a host whose drivers keep "
-        "every core busy (default 0: the normal scheduler); needs root or CAP_SYS_NICE, and "
-        "without them the daemon says so and runs unprivileged",
+        help="SCHED_FIFO priority of the firmware's loop, 1-99, so that drivers that keep "
+        "every core busy do not make it miss ticks; 0: the normal scheduler. Default -1: 20 "
+        "where the process may (root, CAP_SYS_NICE or an RLIMIT_RTPRIO), else the normal "
+        "scheduler, said once at info",
     )
     LOG_LEVEL.add_to(p)
     p.add_argument(

@@ -90,18 +90,24 @@ UDP_ENDPOINT = Setting(
     choices=("handshake", "source"),
 )
 
+RT_AUTO = -1
+RT_AUTO_PRIORITY = 20
 RT_PRIORITY = Setting(
     "rt_priority",
     int,
-    0,
-    "SCHED_FIFO priority of the firmware's loop (0: the normal scheduler)",
+    RT_AUTO,
+    f"SCHED_FIFO priority of the firmware's loop: {RT_AUTO} (the default) takes "
+    f"{RT_AUTO_PRIORITY} where this process may (root, CAP_SYS_NICE or an RLIMIT_RTPRIO), "
+    "else the normal scheduler; 0: the normal scheduler always",
     "",
-    0,
+    RT_AUTO,
     99,
 )
-"""A controller's firmware has a processor of its own; on a host shared with busy drivers the
-nearest thing is a real-time priority (as ros2_control's controller manager asks for). It
-needs root or CAP_SYS_NICE; refused by the kernel, the daemon says so and runs as it would."""
+"""A controller's firmware has a processor of its own; on a host shared with busy drivers (the
+vendor's teleoperation pattern spins a core per driver) the nearest thing is a real-time
+priority, which the daemon takes by default where it may, as ros2_control's controller manager
+does. Refused on the default, it says so once at info and runs under the normal scheduler; a
+priority asked for by number and refused is a warning."""
 
 DAEMON: dict[str, Setting] = {
     s.name: s

@@ -27,10 +27,13 @@ def address(d: Daemon) -> tuple[str, int]:
 @asynccontextmanager
 async def daemon(*args: str, arms: int = 1) -> AsyncIterator[Daemon]:
     """An in-process daemon on `arms` free loopback addresses, unless `args` name them (a
-    taken one is retried when the addresses were picked here); `daemon.arms[i].ip` says which."""
+    taken one is retried when the addresses were picked here); `daemon.arms[i].ip` says which.
+
+    It keeps the normal scheduler unless `args` ask for a priority: its loop is the test's
+    own thread, which must not turn real-time under a test that did not ask."""
     named = "--arm-ip" in args
     for attempt in range(ATTEMPTS):
-        argv = ["--lab-port", str(free_port()), *args]
+        argv = ["--lab-port", str(free_port()), "--rt-priority", "0", *args]
         for _ in range(0 if named else arms):
             argv += ["--arm-ip", free_loopback()]
         d = Daemon(load(argv))

@@ -86,14 +86,17 @@ def diverged(trace: Trace, step: float, joint: int = 0, start: float = 0.0) -> b
     return bool(last > DECAY_FACTOR * second and last > 0.01 * abs(step))
 
 
-def host_timing(trace: Trace) -> dict[str, float | int]:
-    """How well the host kept its period: what to check before trusting a realtime figure."""
-    late = np.asarray(trace.lateness_ms) if len(trace) else np.zeros(1)
+def host_timing(*traces: Trace) -> dict[str, float | int]:
+    """How well the host kept its period over one or more runs (a sweep row's step and delay
+    runs together): what to check before trusting a realtime figure."""
+    late = np.concatenate([np.asarray(t.lateness_ms, dtype=float) for t in traces])
+    if late.size == 0:
+        late = np.zeros(1)
     return {
-        "deadline_misses": trace.deadline_misses,
-        "stale_ticks": trace.stale_ticks,
+        "deadline_misses": sum(t.deadline_misses for t in traces),
+        "stale_ticks": sum(t.stale_ticks for t in traces),
         "lateness_ms_p50": float(np.percentile(late, 50)),
         "lateness_ms_p99": float(np.percentile(late, 99)),
         "lateness_ms_max": float(late.max()),
-        "phase_locked": trace.phase_locked,
+        "phase_locked": all(t.phase_locked for t in traces),
     }

@@ -35,7 +35,7 @@ from .joint_model import (
     leftovers,
     predicted,
 )
-from .metrics import diverged, not_at_rest, step_figures
+from .metrics import diverged, host_timing, not_at_rest, step_figures
 from .session import Session, SessionError
 
 LESSON_R = (0.25, 0.015625, 0.0009765625)
@@ -130,7 +130,7 @@ async def run_sweep(
                 "dead_band_mrad": 1e3 * arm.stiction_nm / (float(K[0]) * arm.inertia),
             }
             extra["leftovers"] = leftovers(trace, joint, arm.pose, start + step)
-        timing = _timing(trace)
+        runs = [trace]
         critical = None
         delay_ms = settings.delay_step_ms
         while delay_ms <= settings.max_delay_ms:
@@ -138,7 +138,7 @@ async def run_sweep(
                 progress(f"R = {r:g}: delay {delay_ms:.0f} ms ({session.delay_at})")
             steps = round(settings.delay_seconds * settings.rate_hz)
             trace = await step_response(K, steps, delay_ms)
-            timing = _timing(trace, timing)
+            runs.append(trace)
             if (
                 diverged(trace, step, joint, start)
                 if arm is None
@@ -160,7 +160,7 @@ async def run_sweep(
                 "zeta": d["zeta"],
                 "critical_delay_ms": critical,
                 "critical_delay_ms_analytic": d["critical_delay_ms_analytic"],
-                "host_timing": timing,
+                "host_timing": host_timing(*runs),
                 **extra,
             }
         )
@@ -237,23 +237,6 @@ def _arm_joint(session: Session, settings: SweepSettings) -> ArmJoint | None:
     return ArmJoint(j, pose, inertia(session.description, pose, j, settings.payload_kg), stiction)
 
 
-def _timing(trace: Trace, so_far: dict[str, Any] | None = None) -> dict[str, Any]:
-    """How well the host kept its period over a row's runs (realtime figures need it)."""
-    late = max(trace.lateness_ms, default=0.0)
-    before = so_far or {
-        "deadline_misses": 0,
-        "stale_ticks": 0,
-        "max_lateness_ms": 0.0,
-        "phase_locked": True,
-    }
-    return {
-        "deadline_misses": before["deadline_misses"] + trace.deadline_misses,
-        "stale_ticks": before["stale_ticks"] + trace.stale_ticks,
-        "max_lateness_ms": max(before["max_lateness_ms"], late),
-        "phase_locked": before["phase_locked"] and trace.phase_locked,
-    }
-
-
 def _ms(value: float | None) -> str:
     return "none" if value is None else f"{value:.0f} ms"
 
@@ -320,6 +303,6 @@ def format_table(result: dict[str, Any]) -> str:
         t = row["host_timing"]
         lines.append(
             f"  R = {row['R']:g}: {t['deadline_misses']} deadline misses, {t['stale_ticks']} "
-            f"stale ticks, lateness up to {t['max_lateness_ms']:.1f} ms (host timing)"
+            f"stale ticks, lateness up to {t['lateness_ms_max']:.1f} ms (host timing)"
         )
     return "\n".join(lines)

@@ -33,6 +33,7 @@ from protocol.wire import (
     encode_tcp_reply,
 )
 
+from . import configuration_channel
 from .events import AddressChanged, EndpointChanged, Event, Log
 from .firmware import Firmware
 from .impairment import ImpairedLink, Scheduled
@@ -215,7 +216,7 @@ class ArmCore:
         except UnknownConfigurationAddress as exc:
             self.counters.tcp_malformed += 1
             self.log(logging.WARNING, "tcp_address", str(exc))
-            return encode_tcp_reply(fw.bad_address(exc.value))
+            return encode_tcp_reply(configuration_channel.bad_address(fw, exc.value))
         except ProtocolError as exc:
             self.counters.tcp_malformed += 1
             self.log(logging.WARNING, "tcp_malformed", str(exc))
@@ -239,7 +240,7 @@ class ArmCore:
             self.log(logging.WARNING, "manual_ip", f"refused {request.value}: another arm's")
             return encode_tcp_reply(StatusReply(fw.error_state))
         try:
-            reply = encode_tcp_reply(fw.handle_tcp(request, now))
+            reply = encode_tcp_reply(configuration_channel.handle_tcp(fw, request, now))
         except Exception as exc:  # a bug must not end the driver's session; say what it was
             self.log(logging.ERROR, "tcp_bug", f"request {request!r} failed: {exc!r}")
             return encode_tcp_reply(StatusReply(fw.error_state))

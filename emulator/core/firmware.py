@@ -4,7 +4,8 @@ Nothing here reads a clock or touches a socket. Its caller (`core.arm`) hands it
 
 * `receive_udp(data, now)` for each real-time datagram that reached the controller; it
   returns the robot output datagram that answers it;
-* `handle_tcp(request, now)` for each decoded configuration request;
+* `configuration_channel.handle_tcp(firmware, request, now)` for each decoded configuration
+  request (that module holds what the configuration channel does);
 * `tick(now)` once per control period: watchdog, limits, the per-mode law and the drives'
   cascade over the period (`cascade`, through `Drives`) while stepping the plant, then the
   sample it produces.
@@ -18,7 +19,7 @@ from __future__ import annotations
 import struct
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from ipaddress import IPv4Address
 from typing import Any
 
@@ -28,30 +29,15 @@ from protocol.description import ArmDescription
 from protocol.wire import (
     ERROR_INFORMATION,
     ConfigurationAddress,
-    ConfigurationReply,
     ErrorState,
-    GetConfigurationRequest,
-    GetLogRequest,
-    LogReply,
     Mode,
-    RebootRequest,
     RobotInput,
-    SetConfigurationRequest,
-    SetHomeRequest,
-    StatusReply,
-    TcpReply,
-    TcpRequest,
-    UpdateDefaultEepromRequest,
 )
 
 from .cascade import encoders, pack_joints, report
 from .configuration import (
-    DESCRIPTION_ADDRESSES,
-    NETWORK,
-    PERSISTENT,
     Configuration,
     FirmwareSettings,
-    invalid_value,
 )
 from .drives import Drives, JointTables, ModeGains
 from .faults import Faults
@@ -170,7 +156,7 @@ class Firmware:
 
     def connection_lost(self, now: float) -> None:
         """The vendor: the controller returns to idle when the driver's connection is lost."""
-        self._set_modes((Mode.IDLE,) * NUM_JOINTS)
+        self.set_modes((Mode.IDLE,) * NUM_JOINTS)
         self.record(
             f"driver connection lost at {now - self.power_on_s:.3f} s since power-on; "
             "all joints idle"
@@ -196,7 +182,7 @@ class Firmware:
             self.record(f"error {self.error_state.name} cleared by the driver")
         self.error_state = ErrorState.NONE
         self.log.clear()
-        self._set_modes((Mode.IDLE,) * NUM_JOINTS)
+        self.set_modes((Mode.IDLE,) * NUM_JOINTS)
         self._modes_changed()
 
     def log_text(self) -> str:
@@ -205,77 +191,17 @@ class Firmware:
     def error_information(self) -> str:
         return ERROR_INFORMATION[self.error_state]
 
-    # --- configuration channel ------------------------------------------------------------
+    # --- modes and body -------------------------------------------------------------------
 
-    def handle_tcp(self, request: TcpRequest, now: float) -> TcpReply:
-        max_address = self.settings.max_address
-        if isinstance(request, GetConfigurationRequest):
-            if request.address > max_address:
-                return self.bad_address(int(request.address))
-            value = self.config.get(request.address, self.error_state)
-            return ConfigurationReply(self.error_state, request.address, value)
-        if isinstance(request, SetConfigurationRequest):
-            if request.address > max_address:
-                return self.bad_address(int(request.address))
-            self._set_configuration(request.address, request.value)
-            return StatusReply(self.error_state)
-        if isinstance(request, GetLogRequest):
-            return LogReply(self.log_text())
-        if isinstance(request, SetHomeRequest):
-            self._set_home()
-        elif isinstance(request, UpdateDefaultEepromRequest):
-            self.eeprom = {a: self.config.get(a, self.error_state) for a in PERSISTENT}
-            self.record("configuration written to EEPROM")
-        elif isinstance(request, RebootRequest):
-            self._reboot(now)
-        return StatusReply(self.error_state)
-
-    def bad_address(self, address: int) -> StatusReply:
-        """An address this firmware line does not have (or the codec could not even name)."""
-        self.raise_error(
-            ErrorState.INVALID_CONFIGURATION_ADDRESS,
-            f"Invalid configuration address {address} received",
-        )
-        return StatusReply(self.error_state)
-
-    def _set_configuration(self, address: ConfigurationAddress, value: Any) -> None:
-        if address == A.ERROR_STATE:
-            self.clear_error()
-            return
-        if address == A.MODES:
-            self._set_modes(tuple(value))
-            return
-        problem = invalid_value(address, value)
-        if problem:
-            # The vendor driver validates most values itself; a raw client may not. A value
-            # that would poison the loop (a NaN mass, a negative limit) is refused, logged,
-            # and changes nothing.
-            self.stats.rejected_configurations += 1
-            self.record(f"configuration {address.name.lower()} refused: {problem}")
-            return
-        previous = self.config.description
-        self.config.set_value(address, value)
-        if address in NETWORK:
-            self.eeprom[address] = value  # applied at the next boot
-        if address in DESCRIPTION_ADDRESSES and self.config.description != previous:
-            # Every driver's configure() writes the end effector; rebuilding two MuJoCo
-            # models for the same body cost milliseconds of the loop and, over thousands of
-            # sessions, fragmented the heap (resident memory crept by ~2 MiB per 1000).
-            try:
-                self._description_changed()
-            except Exception as exc:  # MuJoCo refuses the body: keep the arm as it was
-                self.config.description = previous
-                self._description_changed()
-                self.stats.rejected_configurations += 1
-                self.record(f"configuration {address.name.lower()} refused: {exc}")
-
-    def _description_changed(self) -> None:
+    def body_changed(self) -> None:
+        """A configuration write replaced the links, joints or end effector: the firmware's
+        model of the arm and the plant's body follow it."""
         self.dynamics = self._dynamics_factory(self.config.desc)
         rebuild = getattr(self.plant, "rebuild", None)
         if rebuild is not None:
             rebuild(self.config.desc)
 
-    def _set_modes(self, modes: tuple[Mode, ...]) -> None:
+    def set_modes(self, modes: tuple[Mode, ...]) -> None:
         self._take_pending_input()  # inputs that arrived before the change apply first
         q, _ = self.measured()
         old = self.config.modes
@@ -296,16 +222,8 @@ class Firmware:
         self._mode_array = np.fromiter(effective, dtype=np.intp, count=NUM_JOINTS)
         self._tick_gains = None
 
-    def _set_home(self) -> None:
-        """Home calibration: the arm's current pose becomes its zero (via the position offsets)."""
-        d = self.config.desc
-        chars = list(d.joint_characteristics)
-        for j in range(NUM_JOINTS - 1):
-            chars[j] = replace(chars[j], position_offset=float(self.plant.q[j]))
-        self.config.set_value(A.JOINT_CHARACTERISTICS, tuple(chars))
-        self.record("home set at the current pose")
-
-    def _reboot(self, now: float) -> None:
+    def reboot(self, now: float) -> None:
+        """The driver's reboot: the arm stays where it is; the EEPROM's values apply."""
         if self.config.factory_reset_flag:
             self.eeprom = {}
         self.record("reboot")
@@ -464,7 +382,7 @@ class Firmware:
         if s.watchdog_action == "hold" or now - self.last_input_s <= s.watchdog_timeout_s:
             return
         if s.watchdog_action == "idle" and any(m != Mode.IDLE for m in self.config.modes):
-            self._set_modes((Mode.IDLE,) * NUM_JOINTS)
+            self.set_modes((Mode.IDLE,) * NUM_JOINTS)
             self.record(f"no robot input for {s.watchdog_timeout_s * 1e3:.0f} ms; all joints idle")
         elif s.watchdog_action == "error":
             self.raise_error(

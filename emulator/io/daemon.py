@@ -15,6 +15,7 @@ import errno
 import functools
 import logging
 import os
+import resource
 import socket
 
 from hostio.timerfd import TimerFd, monotonic
@@ -22,6 +23,7 @@ from hostio.timerfd import TimerFd, monotonic
 from ..config import DaemonConfig
 from ..core import AddressChanged, CloseConnection, EndpointChanged, Log, Station, cascade
 from ..core.arm import Address, ArmCore
+from ..settings import RT_AUTO, RT_AUTO_PRIORITY
 from .lab_server import LabServer
 from .logs import RateLimitedLog
 from .tcp import TcpSession
@@ -307,21 +309,45 @@ class Daemon:
 
 def _run_fifo(priority: int) -> int:
     """This thread (the loop's) under SCHED_FIFO at `priority`; the priority it got: 0 if none
-    was asked for or the kernel refused (said once, and the daemon runs as it would)."""
+    was asked for or the kernel refused (said once, and the daemon runs as it would).
+
+    `RT_AUTO` (the default) asks for `RT_AUTO_PRIORITY`, or for the RLIMIT_RTPRIO an
+    administrator granted when it is lower; its refusal is the common case for a user without
+    privileges, so it is said at info, not as a warning."""
     if priority == 0:
         return 0
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError as exc:
-        log.warning(
-            "rt_priority %d refused (%s): the loop runs under the normal scheduler; it needs "
-            "root or CAP_SYS_NICE",
-            priority,
-            exc.strerror or exc,
+    auto = priority == RT_AUTO
+    wanted = [RT_AUTO_PRIORITY] if auto else [priority]
+    if auto:
+        granted = resource.getrlimit(resource.RLIMIT_RTPRIO)[0]
+        if 0 < granted < RT_AUTO_PRIORITY:
+            wanted.append(granted)
+    why = ""
+    for asked in wanted:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(asked))
+        except OSError as exc:
+            why = exc.strerror or str(exc)
+            continue
+        return asked
+    if auto:
+        log.info(
+            "the loop runs under the normal scheduler: SCHED_FIFO %d refused (%s); root, "
+            "CAP_SYS_NICE or an RLIMIT_RTPRIO would give it, --rt-priority 0 skips the attempt",
+            RT_AUTO_PRIORITY,
+            why,
             extra={"event": "rt_priority"},
         )
-        return 0
-    return priority
+    else:
+        log.warning(
+            "rt_priority %d refused (%s): the loop runs under the normal scheduler; it needs "
+            "root, CAP_SYS_NICE or an RLIMIT_RTPRIO of %d",
+            priority,
+            why,
+            priority,
+            extra={"event": "rt_priority"},
+        )
+    return 0
 
 
 def _unbindable(exc: OSError, ip: str, port: str) -> OSError:

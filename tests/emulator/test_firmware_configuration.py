@@ -10,6 +10,7 @@ import pytest
 
 from emulator.config import load
 from emulator.core.assemble import build_arm
+from emulator.core.configuration_channel import handle_tcp
 from protocol.wire import (
     ConfigurationAddress,
     ErrorState,
@@ -50,9 +51,9 @@ def test_a_poisonous_value_is_refused_and_changes_nothing(arm, case) -> None:  #
     fw = arm.firmware
     address, value = bad_values(fw.config.desc)[case]
     before = fw.config.get(address, fw.error_state)
-    reply = fw.handle_tcp(SetConfigurationRequest(address, value), 0.0)
+    reply = handle_tcp(fw, SetConfigurationRequest(address, value), 0.0)
     assert isinstance(reply, StatusReply) and reply.error_state == ErrorState.NONE
-    after = fw.handle_tcp(GetConfigurationRequest(address), 0.0)
+    after = handle_tcp(fw, GetConfigurationRequest(address), 0.0)
     assert after.value == before
     assert fw.stats.rejected_configurations == 1
     assert "refused" in fw.log_text()
@@ -67,9 +68,9 @@ def test_rewriting_the_same_body_keeps_the_models_a_new_body_rebuilds_them(arm) 
     fw = arm.firmware
     dynamics, model = fw.dynamics, fw.plant.model
     same = fw.config.desc.end_effector
-    fw.handle_tcp(SetConfigurationRequest(A.END_EFFECTOR, same), 0.0)
+    handle_tcp(fw, SetConfigurationRequest(A.END_EFFECTOR, same), 0.0)
     assert fw.dynamics is dynamics and fw.plant.model is model
     heavier = replace(same, palm=replace(same.palm, mass=same.palm.mass + 0.1))
-    fw.handle_tcp(SetConfigurationRequest(A.END_EFFECTOR, heavier), 0.0)
+    handle_tcp(fw, SetConfigurationRequest(A.END_EFFECTOR, heavier), 0.0)
     assert fw.dynamics is not dynamics and fw.plant.model is not model
     assert fw.config.desc.end_effector == heavier

@@ -1,8 +1,9 @@
 """--rt-priority: the firmware's loop under SCHED_FIFO, as the process's own scheduler shows.
 
 In a separate process: the scheduler is per thread, and a test must not leave its own
-pytest process real-time. Where the kernel refuses (no root, no CAP_SYS_NICE) the daemon
-must say so once and serve anyway, reporting 0.
+pytest process real-time. By default the daemon takes SCHED_FIFO 20 where it may; where the
+kernel refuses (no root, no CAP_SYS_NICE, no RLIMIT_RTPRIO) the daemon must say so once and
+serve anyway, reporting 0. `--rt-priority 0` keeps the normal scheduler without asking.
 """
 
 from __future__ import annotations
@@ -41,14 +42,37 @@ def test_the_loop_runs_at_the_priority_asked_for_or_says_why_not() -> None:
         shutdown(emu)
 
 
-def test_by_default_the_loop_keeps_the_normal_scheduler() -> None:
+def test_by_default_the_loop_takes_priority_20_where_it_may_and_says_so_where_not() -> None:
     emu = launch("--plant", "double-integrator")
+    try:
+        got = status(emu)["rt_priority"]
+        if _may_raise_priority():
+            assert got == 20
+            assert os.sched_getscheduler(emu.process.pid) == os.SCHED_FIFO
+            assert not emu.events("rt_priority")
+        else:
+            assert got == 0 and os.sched_getscheduler(emu.process.pid) == os.SCHED_OTHER
+            (said,) = emu.events("rt_priority")
+            assert said["level"] == "info" and "--rt-priority 0" in said["msg"], said
+    finally:
+        shutdown(emu)
+
+
+def test_priority_0_keeps_the_normal_scheduler_without_asking() -> None:
+    emu = launch("--plant", "double-integrator", "--rt-priority", "0")
     try:
         assert status(emu)["rt_priority"] == 0
         assert os.sched_getscheduler(emu.process.pid) == os.SCHED_OTHER
         assert not emu.events("rt_priority")
     finally:
         shutdown(emu)
+
+
+async def test_an_in_process_daemon_keeps_the_normal_scheduler_unless_asked() -> None:
+    """The harness's in-process daemon runs in the test's thread: not real-time by default."""
+    async with daemon("--plant", "double-integrator") as d:
+        running = d.rt_priority, os.sched_getscheduler(0)
+    assert running == (0, os.SCHED_OTHER)
 
 
 async def test_an_in_process_daemon_gives_its_thread_back_as_it_found_it() -> None:
