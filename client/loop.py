@@ -158,6 +158,11 @@ async def fixed_rate(
 PHASE_PROBES = 32
 """Polls that date the controller's ticks, at least, and until they have seen four of its
 ticks: back to back on loopback one lands within a tenth of a millisecond after a tick."""
+PHASE_ROUNDS = 2
+"""Rounds of probes before a run gives up on the phase (see `HostLoop._probe_grid`)."""
+PHASE_LOSSES = 3
+"""Unanswered probes a round tolerates (a late reply only ever dates a tick later: the
+estimate keeps the earliest)."""
 PHASE_LEAD_S = 0.7e-3
 """Where a host tick's poll lands in the controller's 2 ms period. After its tick the
 controller needs a moment to publish the new sample (its own wake-up lateness: this VM's p99 is
@@ -307,9 +312,22 @@ class HostLoop:
         return grid.next_at(start, PHASE_LEAD_S)
 
     async def _probe_grid(self) -> TickGrid | None:
-        """Polls back to back, each answered before the next: their send times and stamps."""
+        """The controller's tick grid, from a round of probes or, when a stall of the host or
+        the link spoiled the first, from a second: one bad moment must not leave a whole run
+        unlocked. A controller without a grid costs the second round only."""
+        for _ in range(PHASE_ROUNDS):
+            grid = tick_grid(await self._probe())
+            if grid is not None:
+                return grid
+        return None
+
+    async def _probe(self) -> list[tuple[float, int]]:
+        """Polls back to back, each answered before the next: their send times and stamps. A
+        poll unanswered within a host period is given up on; after `PHASE_LOSSES` of them the
+        link is too lossy or slow to date anything by."""
         driver = self.driver
         probes: list[tuple[float, int]] = []
+        lost = 0
         while len(probes) < PHASE_PROBES or len({stamp for _, stamp in probes}) < 4:
             if len(probes) >= 8 * PHASE_PROBES:
                 break  # a fast link and a slow controller: what there is will do, or not
@@ -317,11 +335,14 @@ class HostLoop:
             try:
                 got = await driver.wait_output(self.period_s)
             except ConnectionLost:
-                break  # a lossy or slow link: start at any phase
+                lost += 1
+                if lost > PHASE_LOSSES:
+                    break  # a lossy or slow link: start at any phase
+                continue
             if got.rtt_s is not None:
                 probes.append((got.received_s - got.rtt_s, got.output.timestamp_us))
         driver.drain()
-        return tick_grid(probes)
+        return probes
 
     async def _run_realtime(self, steps: int, trace: Trace) -> None:
         driver = self.driver

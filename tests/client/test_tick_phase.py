@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
+from types import SimpleNamespace
+from typing import Any, cast
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from client.driver import ConnectionLost
+from client.loop import PHASE_LOSSES, PHASE_PROBES, PHASE_ROUNDS, HostLoop
 from client.tick_phase import TickGrid, tick_grid
 
 PERIOD_S = 2e-3
@@ -75,3 +80,59 @@ def test_timestamps_that_skip_other_than_whole_periods_give_no_estimate() -> Non
     assert tick_grid(probes) is not None
     probes[-1] = (probes[-1][0], 7000)  # 1.5 periods after the one before
     assert tick_grid(probes) is None
+
+
+class ScriptedDriver:
+    """The driver as `HostLoop`'s probe sees it, replaying (sent_s, timestamp_us) answers;
+    None in the script is a poll that is never answered."""
+
+    def __init__(self, script: list[tuple[float, int] | None]) -> None:
+        self.script = iter(script)
+        self.polls = 0
+
+    def poll(self) -> None:
+        self.polls += 1
+
+    async def wait_output(self, timeout_s: float) -> SimpleNamespace:
+        answer = next(self.script)
+        if answer is None:
+            raise ConnectionLost(f"no output for {timeout_s} s")
+        sent, stamp = answer
+        rtt = 80e-6
+        return SimpleNamespace(
+            received_s=sent + rtt, rtt_s=rtt, output=SimpleNamespace(timestamp_us=stamp)
+        )
+
+    def drain(self) -> None:
+        pass
+
+
+def on_grid(n: int, start_s: float = 50.0) -> list[tuple[float, int] | None]:
+    sends = [start_s + 3e-4 * k for k in range(n)]  # 32 of them span five ticks
+    return list(controller_answers(0.0, 60e-6, sends))
+
+
+def probe(script: list[tuple[float, int] | None]) -> tuple[TickGrid | None, int]:
+    driver = ScriptedDriver(script)
+    loop = HostLoop(driver=cast(Any, driver), controller=cast(Any, None))
+    return asyncio.run(loop._probe_grid()), driver.polls
+
+
+def test_a_few_unanswered_probes_do_not_lose_the_phase() -> None:
+    grid, polls = probe([None] * PHASE_LOSSES + on_grid(PHASE_PROBES))
+    assert grid is not None and grid.period_s == pytest.approx(PERIOD_S)
+    assert polls == PHASE_LOSSES + PHASE_PROBES
+
+
+def test_a_spoiled_round_is_probed_again() -> None:
+    """A host stall spaced the first round's polls a tick apart: a stamp per reply, no grid."""
+    spoiled = [(50.0 + 2e-3 * k, 2000 * k) for k in range(PHASE_PROBES)]
+    grid, polls = probe([*spoiled, *on_grid(PHASE_PROBES, start_s=60.0)])
+    assert grid is not None and grid.period_s == pytest.approx(PERIOD_S)
+    assert polls == 2 * PHASE_PROBES
+
+
+def test_a_lossy_link_gives_up_on_the_phase_after_a_few_losses_a_round() -> None:
+    grid, polls = probe([None] * (PHASE_ROUNDS * (PHASE_LOSSES + 1)))
+    assert grid is None
+    assert polls == PHASE_ROUNDS * (PHASE_LOSSES + 1)
