@@ -14,12 +14,15 @@ import platform
 import sys
 import time
 import traceback
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 from . import MODULES, Options, load
 
 RESULTS = Path(__file__).resolve().parent / "results"
+PACKAGES = ("numpy", "mujoco", "numba", "scipy", "msgpack", "trossen-arm")
+"""Whose versions the JSON records: the ones whose speed is in the figures."""
 
 
 def cpu_model() -> str:
@@ -41,7 +44,29 @@ def machine() -> dict[str, Any]:
         "python": platform.python_version(),
         "loadavg_start": list(os.getloadavg()),
         "cpu_pressure_start": cpu_pressure(),
+        "python_loop_ns": python_loop_ns(),
+        "packages": {name: package_version(name) for name in PACKAGES},
     }
+
+
+def python_loop_ns() -> float:
+    """One iteration of a plain Python loop (an add, best of five million-iteration runs), in
+    ns. The VMs these runs share differ by two or more at Python from one day to the next, and
+    a tick is mostly Python: this is the yardstick for reading another run's microseconds."""
+    best = float("inf")
+    for _ in range(5):
+        t0, total = time.perf_counter_ns(), 0
+        for i in range(1_000_000):
+            total += i
+        best = min(best, time.perf_counter_ns() - t0)
+    return best / 1e6
+
+
+def package_version(name: str) -> str | None:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return None
 
 
 def cpu_pressure() -> dict[str, float] | None:
@@ -131,12 +156,17 @@ def markdown(table: str, report: dict[str, Any]) -> str:
             f" CPU pressure (some, avg60) {a['avg60']:.0f} % → {b['avg60']:.0f} % "
             "(the share of time a runnable task waited for a CPU)."
         )
+    speed = ""
+    if m.get("python_loop_ns"):
+        speed = f" A plain Python loop: {m['python_loop_ns']:.1f} ns an iteration."
+    versions = ", ".join(f"{k} {v}" for k, v in (m.get("packages") or {}).items() if v)
     opts = report["options"]
     run = "python -m bench" + (" --quick" if opts["quick"] else f" --seconds {opts['seconds']:g}")
     return (
         f"Machine: {m['cpu_model']}, {m['cpu_count']} CPUs, {m['platform']}, Python "
         f"{m['python']}; load average (1, 5, 15 min) {load0} at the start, {load1} at the end."
-        f"{psi} `{run}`, {report['started_at']}, {report['elapsed_s'] / 60:.1f} min.\n\n"
+        f"{psi}{speed} `{run}`, {report['started_at']}, {report['elapsed_s'] / 60:.1f} min."
+        f"{' Packages: ' + versions + '.' if versions else ''}\n\n"
         f"```text\n{table}\n```\n"
     )
 

@@ -343,12 +343,32 @@ class Stack:
                     )
 
 
+def project_images() -> set[str]:
+    """The ids of the images the project's tags name now."""
+    out = subprocess.run(
+        ["docker", "images", "--quiet", "--filter", "reference=inerve-hil/*"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    ).stdout
+    return set(out.split())
+
+
+def remove_replaced(before: set[str]) -> None:
+    """A build moves the tags to new images and leaves the ones they named untagged, a few
+    hundred megabytes per run: remove those (one a container still uses stays)."""
+    for image in before - project_images():
+        subprocess.run(["docker", "rmi", image], capture_output=True, timeout=60, check=False)
+
+
 @contextlib.contextmanager
 def stack_up(services: tuple[str, ...] = ("emulator", "wxai")) -> Iterator[Stack]:
     """Build the images, start `services` (waiting for their health checks), yield, take down."""
     command = compose_command()
     refresh_wheelhouse()
     stack = Stack(command, base_image=base_image())
+    before = project_images()
     try:
         try:
             stack.run("build", timeout_s=BUILD_TIMEOUT_S)
@@ -359,6 +379,7 @@ def stack_up(services: tuple[str, ...] = ("emulator", "wxai")) -> Iterator[Stack
                 raise
             refresh_wheelhouse(fill=True)
             stack.run("build", timeout_s=BUILD_TIMEOUT_S)
+        remove_replaced(before)
         stack.run("up", "-d", *services, timeout_s=300)
         for service in services:
             stack.wait_healthy(service)
