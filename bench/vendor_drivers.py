@@ -8,9 +8,9 @@ all four arms. After the drivers have configured and run for a warm-up, the lab'
 `status(reset_timing=True)` opens the daemon's timing window; it closes after the measurement.
 
 The figure is the daemon's tick lateness p99 as a ratio to a bare timerfd loop doing no work,
-measured in the same run, once on the daemon's defaults (which take SCHED_FIFO 20 where the
-process may, as it may when the bench runs as root) and once with `--rt-priority 0`, the normal
-scheduler, and whether every driver call succeeded (a driver whose daemon thread saw no reply
+measured in the same run, once on the daemon's defaults (the normal scheduler) and once with
+`--rt-priority -1` (SCHED_FIFO 20 where the process may, as it may when the bench runs as
+root), and whether every driver call succeeded (a driver whose daemon thread saw no reply
 raises at its next call). Target: ratio ≤ 2 and no failed call. Beside it, the datagram rate
 the drivers reach (each `set_all_positions` with no goal time is one datagram)
 and the ticks the daemon missed: a p99 counts only the ticks that ran.
@@ -37,7 +37,7 @@ ARMS = 4
 WARMUP_S = 2.0
 CONFIGURE_S = 30.0
 TARGET_RATIO = 2.0
-PHASES = ((RT_AUTO, "the daemon's defaults"), (0, "--rt-priority 0"))
+PHASES = ((0, "the daemon's defaults (normal scheduler)"), (RT_AUTO, f"--rt-priority {RT_AUTO}"))
 """Each phase's --rt-priority, and how the table names it."""
 
 WORKER = """
@@ -174,7 +174,7 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
             f"{row['datagrams_in_per_s']:.0f} datagrams/s in, {row['missed']} of "
             f"{row['ticks'] + row['missed']} ticks missed (the bare loop {base['missed']})"
         )
-    if not phases[0]["rt_priority"]:
+    if not phases[-1]["rt_priority"]:
         lines.append(
             "(SCHED_FIFO was refused here: no root, CAP_SYS_NICE or RLIMIT_RTPRIO, so both "
             "daemons ran under the normal scheduler)"

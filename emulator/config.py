@@ -81,8 +81,8 @@ class DaemonConfig:
     udp_endpoint: str = UDP_ENDPOINT.default
     """"source": adopt the first datagram from the TCP peer's host, whatever its port says."""
     rt_priority: int = RT_PRIORITY.default
-    """1-99: the loop runs under SCHED_FIFO at this priority; 0: the normal scheduler; -1: the
-    default, SCHED_FIFO 20 where the process may have it."""
+    """1-99: the loop runs under SCHED_FIFO at this priority; 0 (the default): the normal
+    scheduler; -1: SCHED_FIFO 20 where the process may have it."""
     tcp_port: int = 50001
     udp_port: int = 50000
 
@@ -269,9 +269,10 @@ def parser() -> argparse.ArgumentParser:
     RT_PRIORITY.add_to(
         p,
         help="SCHED_FIFO priority of the firmware's loop, 1-99, so that drivers that keep "
-        "every core busy do not make it miss ticks; 0: the normal scheduler. Default -1: 20 "
-        "where the process may (root, CAP_SYS_NICE or an RLIMIT_RTPRIO), else the normal "
-        "scheduler, said once at info",
+        "every core busy do not make it miss ticks (give the emulator a CPU of its own: a "
+        "real-time loop sharing one with a driver can starve it); -1: 20 where the process "
+        "may (root, CAP_SYS_NICE or an RLIMIT_RTPRIO), else the normal scheduler, said once "
+        "at info. Default 0: the normal scheduler",
     )
     LOG_LEVEL.add_to(p)
     p.add_argument(

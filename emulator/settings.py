@@ -95,19 +95,21 @@ RT_AUTO_PRIORITY = 20
 RT_PRIORITY = Setting(
     "rt_priority",
     int,
-    RT_AUTO,
-    f"SCHED_FIFO priority of the firmware's loop: {RT_AUTO} (the default) takes "
-    f"{RT_AUTO_PRIORITY} where this process may (root, CAP_SYS_NICE or an RLIMIT_RTPRIO), "
-    "else the normal scheduler; 0: the normal scheduler always",
+    0,
+    "SCHED_FIFO priority of the firmware's loop: 0 (the default) keeps the normal scheduler; "
+    f"{RT_AUTO} takes {RT_AUTO_PRIORITY} where this process may (root, CAP_SYS_NICE or an "
+    "RLIMIT_RTPRIO), else the normal scheduler; give the daemon a core of its own with it",
     "",
     RT_AUTO,
     99,
 )
 """A controller's firmware has a processor of its own; on a host shared with busy drivers (the
 vendor's teleoperation pattern spins a core per driver) the nearest thing is a real-time
-priority, which the daemon takes by default where it may, as ros2_control's controller manager
-does. Refused on the default, it says so once at info and runs under the normal scheduler; a
-priority asked for by number and refused is a warning."""
+priority. It is not the default: on a 2-vCPU VM whose daemon and vendor driver shared CPUs, the
+driver lost 1 310 of 5 000 replies with the loop under SCHED_FIFO, none under the normal
+scheduler or with the two pinned to different CPUs. Refused for `RT_AUTO`, it says so once at
+info and runs under the normal scheduler; a priority asked for by number and refused is a
+warning."""
 
 DAEMON: dict[str, Setting] = {
     s.name: s

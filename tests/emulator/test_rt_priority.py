@@ -1,14 +1,16 @@
 """--rt-priority: the firmware's loop under SCHED_FIFO, as the process's own scheduler shows.
 
 In a separate process: the scheduler is per thread, and a test must not leave its own
-pytest process real-time. By default the daemon takes SCHED_FIFO 20 where it may; where the
-kernel refuses (no root, no CAP_SYS_NICE, no RLIMIT_RTPRIO) the daemon must say so once and
-serve anyway, reporting 0. `--rt-priority 0` keeps the normal scheduler without asking.
+pytest process real-time. By default the daemon keeps the normal scheduler without asking;
+`--rt-priority -1` takes SCHED_FIFO 20 where it may, and where the kernel refuses (no root, no
+CAP_SYS_NICE, no RLIMIT_RTPRIO) the daemon must say so once and serve anyway, reporting 0.
 """
 
 from __future__ import annotations
 
 import os
+
+import pytest
 
 from harness.inprocess import daemon
 from harness.process import launch, shutdown, status
@@ -42,8 +44,8 @@ def test_the_loop_runs_at_the_priority_asked_for_or_says_why_not() -> None:
         shutdown(emu)
 
 
-def test_by_default_the_loop_takes_priority_20_where_it_may_and_says_so_where_not() -> None:
-    emu = launch("--plant", "double-integrator")
+def test_minus_one_takes_priority_20_where_it_may_and_says_so_where_not() -> None:
+    emu = launch("--plant", "double-integrator", "--rt-priority", "-1")
     try:
         got = status(emu)["rt_priority"]
         if _may_raise_priority():
@@ -53,13 +55,14 @@ def test_by_default_the_loop_takes_priority_20_where_it_may_and_says_so_where_no
         else:
             assert got == 0 and os.sched_getscheduler(emu.process.pid) == os.SCHED_OTHER
             (said,) = emu.events("rt_priority")
-            assert said["level"] == "info" and "--rt-priority 0" in said["msg"], said
+            assert said["level"] == "info" and "SCHED_FIFO 20 refused" in said["msg"], said
     finally:
         shutdown(emu)
 
 
-def test_priority_0_keeps_the_normal_scheduler_without_asking() -> None:
-    emu = launch("--plant", "double-integrator", "--rt-priority", "0")
+@pytest.mark.parametrize("args", [(), ("--rt-priority", "0")], ids=["default", "0"])
+def test_the_default_and_0_keep_the_normal_scheduler_without_asking(args: tuple[str, ...]) -> None:
+    emu = launch("--plant", "double-integrator", *args)
     try:
         assert status(emu)["rt_priority"] == 0
         assert os.sched_getscheduler(emu.process.pid) == os.SCHED_OTHER

@@ -281,6 +281,11 @@ async def test_the_host_loop_notices_a_dead_controller(
         await driver.close()
 
 
+async def _sent(driver: ArmDriver, count: int) -> None:
+    while driver.stats.sent < count:
+        await asyncio.sleep(0.001)
+
+
 async def test_priming_survives_a_lost_first_poll(emulator: Any) -> None:
     async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
         async with LabClient(*daemon.lab_address) as lab:
@@ -292,7 +297,9 @@ async def test_priming_survives_a_lost_first_poll(emulator: Any) -> None:
                 driver, JointStateFeedback(np.array([145.1, 18.5]), reference=0.05), lab=lab
             )
             run = asyncio.create_task(loop.run(10))
-            await asyncio.sleep(0.2)  # the first poll is lost; from now on nothing is
+            # The first poll is lost; once the loop has polled again, nothing more is (a fixed
+            # wait here raced the loop, whose 1 000 tries took less on a fast machine).
+            await asyncio.wait_for(_sent(driver, 2), timeout=10)
             await lab.set_impairment(ImpairmentSpec(), "uplink")
             try:
                 trace = await run
