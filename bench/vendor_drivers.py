@@ -37,7 +37,7 @@ ARMS = 4
 WARMUP_S = 2.0
 CONFIGURE_S = 30.0
 TARGET_RATIO = 2.0
-PHASES = ((0, "the daemon's defaults (normal scheduler)"), (RT_AUTO, f"--rt-priority {RT_AUTO}"))
+PHASES = ((0, "the daemon's defaults"), (RT_AUTO, f"--rt-priority {RT_AUTO}"))
 """Each phase's --rt-priority, and how the table names it."""
 
 WORKER = """
