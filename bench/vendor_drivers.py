@@ -123,7 +123,7 @@ async def _phase(seconds: float, rt_priority: int, label: str) -> Row:
         "name": f"{ARMS} vendor drivers without sleeps, {label} ({scheduler})",
         "kind": "vendor_drivers",
         "rt_priority_asked": rt_priority,
-        "rt_priority": end.get("rt_priority", 0),
+        "rt_priority": got,
         "window_s": window,
         "p99_ms": timing.get("lateness_ms_p99"),
         "max_ms": timing.get("lateness_ms_max"),

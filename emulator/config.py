@@ -266,14 +266,7 @@ def parser() -> argparse.ArgumentParser:
         "comes from the TCP peer's host after a handshake names the endpoint, for a driver "
         "behind NAT (Docker's published ports rewrite the datagrams' source)",
     )
-    RT_PRIORITY.add_to(
-        p,
-        help="SCHED_FIFO priority of the firmware's loop, 1-99, so that drivers that keep "
-        "every core busy do not make it miss ticks (give the emulator a CPU of its own: a "
-        "real-time loop sharing one with a driver can starve it); -1: 20 where the process "
-        "may (root, CAP_SYS_NICE or an RLIMIT_RTPRIO), else the normal scheduler, said once "
-        "at info. Default 0: the normal scheduler",
-    )
+    RT_PRIORITY.add_to(p)
     LOG_LEVEL.add_to(p)
     p.add_argument(
         "--log-format",

@@ -98,7 +98,8 @@ RT_PRIORITY = Setting(
     0,
     "SCHED_FIFO priority of the firmware's loop: 0 (the default) keeps the normal scheduler; "
     f"{RT_AUTO} takes {RT_AUTO_PRIORITY} where this process may (root, CAP_SYS_NICE or an "
-    "RLIMIT_RTPRIO), else the normal scheduler; give the daemon a core of its own with it",
+    "RLIMIT_RTPRIO), else the normal scheduler; 1-99 that priority. Under SCHED_FIFO give the "
+    "daemon a CPU of its own: a real-time loop sharing one with a driver can starve it",
     "",
     RT_AUTO,
     99,
