@@ -12,6 +12,7 @@ deadline: a daemon that misses it is reported (`LabTimeout`), never waited for.
 
 from __future__ import annotations
 
+import asyncio
 import ctypes
 import json
 import os
@@ -50,6 +51,21 @@ def wait_until(
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
         time.sleep(interval)
+
+
+async def wait_until_async(
+    condition: Callable[[], T | None], timeout: float, what: str, interval: float = 0.005
+) -> T:
+    """`wait_until` for a coroutine: the event loop runs between polls (another task, or
+    another process, makes the condition true; no event tells this one when)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        await asyncio.sleep(interval)
 
 
 class LabTimeout(RuntimeError):

@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 from collections.abc import AsyncIterator, Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from test_rerun_stream import rerun_cli, rows_per_signal  # tests/client is on t
 
 from client.experiments.session import HOLD_S
 from client.trace_views import GROUPS
+from harness.process import wait_until_async
 from hostio.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
@@ -34,20 +36,14 @@ TICKS = 300
 HOLD_TICKS = round(HOLD_S * 100)
 """The session's closing hold, streamed as a recording of its own (not kept by the experiment)."""
 
+until = partial(wait_until_async, interval=0.05)
+"""Polls what another process writes (no event crosses the process boundary); a file
+read every 50 ms is often enough."""
+
 
 def target(daemon: Any) -> list[str]:
     host, (lab_host, lab_port) = daemon.arms[0].ip, daemon.lab_address
     return ["--host", host, "--lab-host", lab_host, "--lab-port", str(lab_port)]
-
-
-async def until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll a condition another process makes true (no event crosses the process boundary)."""
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout_s
-    while not condition():
-        if loop.time() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.05)
 
 
 def complete(path: Path, ticks: int = TICKS) -> bool:

@@ -13,9 +13,9 @@ import socket
 import subprocess
 import sys
 import textwrap
-import time
 import warnings
 from collections.abc import Callable, Iterator
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +25,14 @@ from client.loop import Trace
 from client.rerun_args import Target
 from client.trace_views import GROUPS
 from client.traces import TraceSink
+from harness.process import wait_until
 from hostio.ports import free_port
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
+
+until = partial(wait_until, interval=0.05)
+"""Polls what another process writes (no event crosses the process boundary); a file
+read every 50 ms is often enough."""
 
 
 def rerun_cli() -> list[str]:
@@ -52,15 +57,6 @@ def rows_per_signal(path: Path) -> dict[str, int]:
         except Exception:  # a half-written chunk at the end of the file: read again later
             return {}
     return counts
-
-
-def until(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll a condition another process makes true (no event crosses the process boundary)."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 @contextlib.contextmanager

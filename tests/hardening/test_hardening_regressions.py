@@ -28,6 +28,7 @@ from emulator.core.assemble import build_arm
 from emulator.core.plants import MujocoPlant
 from emulator.io import tcp
 from fuzz.seeds import captures
+from harness.process import wait_until_async
 from hostio.ports import free_loopback, free_port
 from protocol.lab import ImpairmentSpec
 from protocol.wire import (
@@ -281,11 +282,6 @@ async def test_the_host_loop_notices_a_dead_controller(
         await driver.close()
 
 
-async def _sent(driver: ArmDriver, count: int) -> None:
-    while driver.stats.sent < count:
-        await asyncio.sleep(0.001)
-
-
 async def test_priming_survives_a_lost_first_poll(emulator: Any) -> None:
     async with emulator("--plant", "double-integrator", "--clock", "virtual") as daemon:
         async with LabClient(*daemon.lab_address) as lab:
@@ -299,7 +295,7 @@ async def test_priming_survives_a_lost_first_poll(emulator: Any) -> None:
             run = asyncio.create_task(loop.run(10))
             # The first poll is lost; once the loop has polled again, nothing more is (a fixed
             # wait here raced the loop, whose 1 000 tries took less on a fast machine).
-            await asyncio.wait_for(_sent(driver, 2), timeout=10)
+            await wait_until_async(lambda: driver.stats.sent >= 2, 10, "the loop's second poll")
             await lab.set_impairment(ImpairmentSpec(), "uplink")
             try:
                 trace = await run
