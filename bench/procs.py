@@ -184,7 +184,7 @@ async def daemon(
     (the bare timerfd loop, the echo server) run under it too."""
     port = free_port()
     argv = [sys.executable, "-m", "emulator", "--lab-port", str(port), "--plant", plant]
-    argv += ["--payload-kg", "0", *extra]
+    argv += ["--payload-kg", "0", "--rt-priority", "0", *extra]
     for ip in ips:
         argv += ["--arm-ip", ip]
     async with child("emulator", argv, _daemon_started, cpus, stop_timeout_s=stop_timeout_s) as c:

@@ -6,7 +6,11 @@ repeat) measures three servers of the same wire format, 113 B in and 185 B out:
 * a bare asyncio UDP server (a `DatagramProtocol` answering every datagram with a fixed,
   valid 185 B output; a stub TCP server answers the handshake): the floor any Python server
   on this machine has, here in its own process as the emulator is;
-* the emulator (one wxai arm, no impairment);
+* the emulator (one wxai arm, no impairment) answering at once (`--reply-delay-us 0`): the
+  software path the core redesign was accepted on;
+* the same emulator on its defaults, whose firmware reads a datagram no sooner than 50 µs after
+  it arrived (`--reply-delay-us`, which the vendor's driver needs): every round trip is that
+  much longer by design, so it is shown beside the others without a target;
 * the public `trossen-arm-sim` (MuJoCo, threads), from its own venv `bench/.venv-sim`, on its
   own loopback address, when installed (`python3 -m venv bench/.venv-sim &&
   bench/.venv-sim/bin/pip install trossen-arm-sim==0.2.3`).
@@ -32,6 +36,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from emulator.settings import REPLY_DELAY_US
 from hostio.ports import free_loopbacks
 
 from . import HostLoad, Options, Row, register
@@ -49,9 +54,11 @@ TARGET_CPU = 1.5
 trip (what the core redesign was accepted on)."""
 """Addresses are searched from 127.0.0.63 on (tick_timing uses .61 and .62)."""
 
+AT_ONCE = ("--reply-delay-us", "0")
 NAMES = {
     "echo": "bare asyncio UDP server",
-    "emulator": "emulator (wxai, no impairment)",
+    "emulator": "emulator, --reply-delay-us 0",
+    "emulator_default": "emulator, defaults (reply delay)",
     "sim": f"trossen-arm-sim {SIM_VERSION}",
 }
 
@@ -163,7 +170,7 @@ async def _measure(opts: Options) -> tuple[list[Row], dict[str, Any]]:
     per_target_s = max(1.0, opts.seconds / 3.0)
     rounds = 3 if opts.quick else 5
     block_s = per_target_s / rounds
-    echo_ip, emu_ip, sim_ip = free_loopbacks(3)
+    echo_ip, emu_ip, sim_ip, default_ip = free_loopbacks(4)
     info: dict[str, Any] = {"rounds": rounds, "seconds_per_target": per_target_s}
     servers: dict[str, tuple[Child, Any, Any]] = {}
     skipped: dict[str, str] = {}
@@ -175,7 +182,8 @@ async def _measure(opts: Options) -> tuple[list[Row], dict[str, Any]]:
                 lambda line: line == "ready",
             )
         )
-        emu = await stack.enter_async_context(daemon([emu_ip], "wxai"))
+        emu = await stack.enter_async_context(daemon([emu_ip], "wxai", AT_ONCE))
+        emu_default = await stack.enter_async_context(daemon([default_ip], "wxai"))
         sim: Child | None = None
         argv = _sim_argv(sim_ip, free_port(sim_ip))
         if argv is None:
@@ -187,9 +195,11 @@ async def _measure(opts: Options) -> tuple[list[Row], dict[str, Any]]:
                 )
             except RuntimeError as exc:
                 skipped["sim"] = f"did not start: {str(exc).splitlines()[0]}"
-        for name, proc, ip in (("echo", echo, echo_ip), ("emulator", emu.child, emu_ip)) + (
-            (("sim", sim, sim_ip),) if sim is not None else ()
-        ):
+        measured = [("echo", echo, echo_ip), ("emulator", emu.child, emu_ip)]
+        measured.append(("emulator_default", emu_default.child, default_ip))
+        if sim is not None:
+            measured.append(("sim", sim, sim_ip))
+        for name, proc, ip in measured:
             driver, hold = await connect_holding(ip)
             stack.push_async_callback(driver.close)
             servers[name] = (proc, driver, hold)
@@ -217,7 +227,7 @@ async def _measure(opts: Options) -> tuple[list[Row], dict[str, Any]]:
                 samples[name] += rtts
                 timeouts[name] += lost
     rows: list[Row] = []
-    for name in ("echo", "emulator", "sim"):
+    for name in ("echo", "emulator", "emulator_default", "sim"):
         if name in skipped:
             rows.append(
                 {"name": NAMES[name], "kind": "skipped", "target": name, "why": skipped[name]}
@@ -267,6 +277,12 @@ def run(opts: Options) -> list[Row]:
     out = list(rows)
     if "emulator" in by and "echo" in by:
         out.append(_ratio_row("ratio emulator/echo", by["emulator"], by["echo"], True))
+    if "emulator_default" in by and "echo" in by:
+        row = _ratio_row("ratio defaults/echo", by["emulator_default"], by["echo"], False)
+        row.pop("meets_target", None)
+        row["reply_delay_ms"] = REPLY_DELAY_US.default / 1e3
+        row["p50_excess_ms"] = by["emulator_default"]["rtt_ms_p50"] - by["emulator"]["rtt_ms_p50"]
+        out.append(row)
     if "emulator" in by and "sim" in by:
         out.append(_ratio_row("ratio emulator/trossen-arm-sim", by["emulator"], by["sim"], False))
     if "sim" in by and "echo" in by:
@@ -308,6 +324,11 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
                 note = (
                     f"{'':>17}  {cpu}target p50 ≤ {TARGET_P50:g}×, p99 ≤ {TARGET_P99:g}×, "
                     f"CPU ≤ {TARGET_CPU:g}× {ok}"
+                )
+            elif "p50_excess_ms" in row:
+                note = (
+                    f"{'':>17}  p50 {row['p50_excess_ms']:.3f} ms above --reply-delay-us 0's, "
+                    f"for a reply delay of {row['reply_delay_ms']:.3f} ms"
                 )
             elif "meets_target" in row:
                 ok = "met" if row["meets_target"] else "NOT met"

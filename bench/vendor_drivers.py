@@ -8,12 +8,13 @@ all four arms. After the drivers have configured and run for a warm-up, the lab'
 `status(reset_timing=True)` opens the daemon's timing window; it closes after the measurement.
 
 The figure is the daemon's tick lateness p99 as a ratio to a bare timerfd loop doing no work,
-measured in the same run, once on the daemon's defaults (the normal scheduler) and once with
-`--rt-priority -1` (SCHED_FIFO 20 where the process may, as it may when the bench runs as
-root), and whether every driver call succeeded (a driver whose daemon thread saw no reply
-raises at its next call). Target: ratio ≤ 2 and no failed call. Beside it, the datagram rate
-the drivers reach (each `set_all_positions` with no goal time is one datagram)
-and the ticks the daemon missed: a p99 counts only the ticks that ran.
+measured in the same run, once on the daemon's defaults (SCHED_FIFO 20 where the process may,
+as it may when the bench runs as root) and once under the normal scheduler (`--rt-priority 0`),
+and whether every driver call succeeded (a driver whose daemon thread saw no reply raises at
+its next call). Target: ratio ≤ 2 and no failed call. Beside it, the datagram rate the drivers
+reach, the ticks the daemon missed (a p99 counts only the ticks that ran), and what the drivers
+said about lost replies: a driver warns when more than 1 000 of its last 5 000 were lost, and
+retransmits up to 100 times when its first reply does not come.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ ARMS = 4
 WARMUP_S = 2.0
 CONFIGURE_S = 30.0
 TARGET_RATIO = 2.0
-PHASES = ((0, "the daemon's defaults"), (RT_AUTO, f"--rt-priority {RT_AUTO}"))
+PHASES = ((RT_AUTO, "the daemon's defaults"), (0, "--rt-priority 0"))
 """Each phase's --rt-priority, and how the table names it."""
 
 WORKER = """
@@ -112,6 +113,7 @@ async def _phase(seconds: float, rt_priority: int, label: str) -> Row:
                 proc.wait(5.0)
             with contextlib.suppress(Exception):
                 await lab.close()
+    said = "".join(proc.stderr.read() for proc in workers if proc.stderr is not None)
     timing = end["timing"]
     inputs = sum(
         b["datagrams"]["in"] - a["datagrams"]["in"]
@@ -132,6 +134,8 @@ async def _phase(seconds: float, rt_priority: int, label: str) -> Row:
         "calls_per_driver_s": [r["calls"] / (WARMUP_S + seconds) for r in results],
         "datagrams_in_per_s": inputs / window,
         "failures": sum(r["failures"] for r in results),
+        "lost_warnings": said.count("messages were lost"),
+        "retransmissions": said.count("Retransmission attempt"),
         "errors": [r["error"] for r in results if r["error"]],
         "arm_errors": [a["error_state"] for a in end["arms"] if a["error_state"] != "none"],
         "others_cpu_cores": host.others_cores(),
@@ -172,9 +176,11 @@ def render(rows: list[Row], opts: Options, machine: dict[str, Any]) -> str:
             f"{TARGET_RATIO:g}x, every call succeeding: {verdict}); calls/s per driver {rates}; "
             f"failed calls {row['failures']}; arm errors {row['arm_errors'] or 'none'}; "
             f"{row['datagrams_in_per_s']:.0f} datagrams/s in, {row['missed']} of "
-            f"{row['ticks'] + row['missed']} ticks missed (the bare loop {base['missed']})"
+            f"{row['ticks'] + row['missed']} ticks missed (the bare loop {base['missed']}); "
+            f"the drivers warned of lost replies {row['lost_warnings']} times and retransmitted "
+            f"{row['retransmissions']} times"
         )
-    if not phases[-1]["rt_priority"]:
+    if not phases[0]["rt_priority"]:
         lines.append(
             "(SCHED_FIFO was refused here: no root, CAP_SYS_NICE or RLIMIT_RTPRIO, so both "
             "daemons ran under the normal scheduler)"

@@ -36,6 +36,7 @@ from .settings import (
     LOG_LEVEL,
     PLANT,
     RATE_HZ,
+    REPLY_DELAY_US,
     RT_PRIORITY,
     SEED,
     TOP_KEYS,
@@ -80,9 +81,11 @@ class DaemonConfig:
     log_format: str | None = None
     udp_endpoint: str = UDP_ENDPOINT.default
     """"source": adopt the first datagram from the TCP peer's host, whatever its port says."""
+    reply_delay_us: float = REPLY_DELAY_US.default
+    """The floor of the controller's answer time (realtime clock only)."""
     rt_priority: int = RT_PRIORITY.default
-    """1-99: the loop runs under SCHED_FIFO at this priority; 0 (the default): the normal
-    scheduler; -1: SCHED_FIFO 20 where the process may have it."""
+    """1-99: the loop runs under SCHED_FIFO at this priority; 0: the normal scheduler; -1 (the
+    default): SCHED_FIFO 20 where the process may have it."""
     tcp_port: int = 50001
     udp_port: int = 50000
 
@@ -266,6 +269,7 @@ def parser() -> argparse.ArgumentParser:
         "comes from the TCP peer's host after a handshake names the endpoint, for a driver "
         "behind NAT (Docker's published ports rewrite the datagrams' source)",
     )
+    REPLY_DELAY_US.add_to(p)
     RT_PRIORITY.add_to(p)
     LOG_LEVEL.add_to(p)
     p.add_argument(

@@ -89,28 +89,45 @@ UDP_ENDPOINT = Setting(
     "of its first datagram from the TCP peer's host (for a driver behind NAT)",
     choices=("handshake", "source"),
 )
+REPLY_DELAY_US = Setting(
+    "reply_delay_us",
+    float,
+    50.0,
+    "how long the controller takes at least to answer a real-time datagram (realtime clock "
+    "only; 0: at once). The vendor's driver empties its socket after each send and before it "
+    "waits, so a reply that beats that step is thrown away and costs it a receive timeout",
+    "µs",
+    0.0,
+    900.0,  # the vendor driver waits 1 ms for a reply: beyond that every reply would be late
+)
+"""A real controller never answers within microseconds: the datagrams cross Ethernet and wait
+for the firmware's next poll of its socket. The vendor driver relies on it without saying so:
+after sending it switches its socket to non-blocking, reads it empty, and only then waits.
+Measured on a 2-vCPU VM with one vendor driver spinning 3 s against the emulator (its lost
+replies counted in the kernel): answering at once lost 128 of 14 857 under the normal
+scheduler and 365 of 414 with the loop under SCHED_FIFO, where the loop preempts the driver
+the moment its datagram lands; 30 µs lost 1; 50 µs lost none in three runs. The floor makes
+every round trip 50 µs longer; `--reply-delay-us 0` restores answering at once."""
 
 RT_AUTO = -1
 RT_AUTO_PRIORITY = 20
 RT_PRIORITY = Setting(
     "rt_priority",
     int,
-    0,
-    "SCHED_FIFO priority of the firmware's loop: 0 (the default) keeps the normal scheduler; "
-    f"{RT_AUTO} takes {RT_AUTO_PRIORITY} where this process may (root, CAP_SYS_NICE or an "
-    "RLIMIT_RTPRIO), else the normal scheduler; 1-99 that priority. Under SCHED_FIFO give the "
-    "daemon a CPU of its own: a real-time loop sharing one with a driver can starve it",
+    RT_AUTO,
+    f"SCHED_FIFO priority of the firmware's loop: {RT_AUTO} (the default) takes "
+    f"{RT_AUTO_PRIORITY} where this process may (root, CAP_SYS_NICE or an RLIMIT_RTPRIO), else "
+    "keeps the normal scheduler and says so once; 1-99 that priority; 0 the normal scheduler",
     "",
     RT_AUTO,
     99,
 )
 """A controller's firmware has a processor of its own; on a host shared with busy drivers (the
 vendor's teleoperation pattern spins a core per driver) the nearest thing is a real-time
-priority. It is not the default: on a 2-vCPU VM whose daemon and vendor driver shared CPUs, the
-driver lost 1 310 of 5 000 replies with the loop under SCHED_FIFO, none under the normal
-scheduler or with the two pinned to different CPUs. Refused for `RT_AUTO`, it says so once at
-info and runs under the normal scheduler; a priority asked for by number and refused is a
-warning."""
+priority, which the daemon takes by default where it may. Under it the loop preempts a driver
+the moment the driver's datagram lands, which is why `REPLY_DELAY_US` exists. Refused for
+`RT_AUTO`, it says so once at info and runs under the normal scheduler; a priority asked for by
+number and refused is a warning."""
 
 DAEMON: dict[str, Setting] = {
     s.name: s
@@ -126,6 +143,7 @@ DAEMON: dict[str, Setting] = {
         WATCHDOG_MS,
         LOG_LEVEL,
         UDP_ENDPOINT,
+        REPLY_DELAY_US,
         RT_PRIORITY,
     )
 }

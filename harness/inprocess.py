@@ -33,7 +33,7 @@ async def daemon(*args: str, arms: int = 1) -> AsyncIterator[Daemon]:
     own thread, which must not turn real-time under a test that did not ask."""
     named = "--arm-ip" in args
     for attempt in range(ATTEMPTS):
-        argv = ["--lab-port", str(free_port()), *args]
+        argv = ["--lab-port", str(free_port()), "--rt-priority", "0", *args]
         for _ in range(0 if named else arms):
             argv += ["--arm-ip", free_loopback()]
         d = Daemon(load(argv))

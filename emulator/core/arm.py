@@ -85,6 +85,13 @@ class ArmCore:
     """The host whose next datagram is adopted (set by a handshake when `adopt_source`)."""
     uplink_records: list[tuple[int, Scheduled[Datagram]]] | None = None
     """Set while someone subscribed to `datagrams`: (seq, passage) of each uplink datagram."""
+    reply_delay_s: float = 0.0
+    """How long a datagram that reached the controller waits for the firmware's next poll of
+    its socket (0 in virtual time; see `emulator.settings.REPLY_DELAY_US`)."""
+    _polls: deque[tuple[float, bytes, Address]] = field(default_factory=deque, init=False)
+    """Datagrams waiting for that poll: (when the firmware reads it, datagram, source). The
+    datagram waits rather than its reply so that the loop sleeps between the two, whatever a
+    reply costs to compute: the sender runs meanwhile."""
 
     def __post_init__(self) -> None:
         self.boot_ip = self.boot_ip or self.ip
@@ -96,6 +103,18 @@ class ArmCore:
     def links_idle(self) -> bool:
         """Both directions clean with nothing in flight: a datagram may skip the links."""
         return self.uplink.idle and self.downlink.idle
+
+    @property
+    def quiet(self) -> bool:
+        """Nothing in flight and nothing waiting for the firmware: `release` would do nothing."""
+        return not self._polls and self.links_idle
+
+    @property
+    def horizon(self) -> float:
+        """When the firmware will have read every datagram that has arrived so far: a
+        configuration request that came after them waits for it."""
+        last = self.uplink.horizon + self.reply_delay_s
+        return max(last, self._polls[-1][0]) if self._polls else last
 
     # --- UDP ------------------------------------------------------------------------------
 
@@ -116,10 +135,13 @@ class ArmCore:
         counters.udp_from_endpoint += 1
         if self.links_idle and self.uplink_records is None:
             # Clean both ways with nothing in flight: the links would hand it straight on.
+            self.uplink.counters.passed_through()
+            if self.reply_delay_s:
+                self._polls.append((now + self.reply_delay_s, data, source))
+                return
             self.firmware.publish(now)
             out.append((self.index, self.answer(data, now), source))
             counters.udp_sent += 1
-            self.uplink.counters.passed_through()
             self.downlink.counters.passed_through()
             return
         for entry in self.uplink.submit((data, source), now):
@@ -133,20 +155,34 @@ class ArmCore:
         fw.publish(now)
         for entry in self.uplink.due(now):
             data, source = entry.packet
-            if source != self.endpoint:  # a new handshake while it was on the link
+            if self.reply_delay_s:
+                self._polls.append((entry.release_s + self.reply_delay_s, data, source))
+            elif source != self.endpoint:  # a new handshake while it was on the link
                 self._foreign(source)
-                continue
-            self.downlink.submit((self.answer(data, entry.release_s), source), entry.release_s)
+            else:
+                self.downlink.submit((self.answer(data, entry.release_s), source), entry.release_s)
+        polls = self._polls
+        while polls and polls[0][0] <= now:
+            read_s, data, source = polls.popleft()
+            if source != self.endpoint:  # a new handshake while it waited
+                self._foreign(source)
+            elif self.downlink.idle:
+                self.downlink.counters.passed_through()
+                out.append((self.index, self.answer(data, read_s), source))
+                self.counters.udp_sent += 1
+            else:
+                self.downlink.submit((self.answer(data, read_s), source), read_s)
         for entry in self.downlink.due(now):
             data, destination = entry.packet
             out.append((self.index, data, destination))
             self.counters.udp_sent += 1
 
     def next_release(self) -> float | None:
-        up, down = self.uplink.next_release(), self.downlink.next_release()
-        if up is None:
-            return down
-        return up if down is None or up < down else down
+        times = [self.uplink.next_release(), self.downlink.next_release()]
+        if self._polls:
+            times.append(self._polls[0][0])
+        due = [t for t in times if t is not None]
+        return min(due) if due else None
 
     def answer(self, data: bytes, now: float) -> bytes:
         """The firmware's reply to one datagram (every datagram is answered)."""
@@ -276,6 +312,7 @@ class ArmCore:
     def reset(self, now: float) -> None:
         self.uplink.clear()
         self.downlink.clear()
+        self._polls.clear()
         self.firmware.reset(now)
 
     def status(self) -> dict[str, Any]:
@@ -316,7 +353,7 @@ class ArmCore:
                 "delayed": up.delayed + down.delayed,
                 "duplicated": up.duplicated + down.duplicated,
                 "rejected": c.udp_foreign + c.udp_malformed,
-                "in_flight": self.uplink.pending() + self.downlink.pending(),
+                "in_flight": self.uplink.pending() + self.downlink.pending() + len(self._polls),
             },
             "counters": c.as_dict(),
             "uplink": {"impairment": self.uplink.spec.to_dict(), **up.as_dict()},

@@ -86,7 +86,10 @@ def build_arm(
     uplink, downlink = make_links(daemon.seed, index, cfg.uplink, cfg.downlink)
     queue = deque() if events is None else events
     adopt = daemon.udp_endpoint == "source"
-    return ArmCore(index, cfg.ip, firmware, uplink, downlink, queue, adopt_source=adopt)
+    arm = ArmCore(index, cfg.ip, firmware, uplink, downlink, queue, adopt_source=adopt)
+    if daemon.clock == "realtime":  # virtual time moves only on `advance`: replies wait for none
+        arm.reply_delay_s = daemon.reply_delay_us * 1e-6
+    return arm
 
 
 def make_links(

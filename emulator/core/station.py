@@ -9,8 +9,9 @@ time its `advance` reached, and tests pass whatever they like.
 A datagram's path: `receive_datagram` → the arm (foreign sources dropped, the links skipped
 when both are clean and idle) → the firmware's reply → the outbox. A configuration request
 waits, in realtime, until every real-time datagram that reached the arm before it has left
-the uplink, so an impaired uplink cannot let a mode change overtake the inputs sent before
-it (on a real delayed network the TCP segment would wait behind them). The virtual clock
+the uplink and been read by the firmware (`--reply-delay-us` after it arrived), so a mode
+change cannot overtake the inputs sent before it (on a real delayed network the TCP segment
+would wait behind them). The virtual clock
 does not wait: time passes only on `advance`, and waiting would deadlock a lockstep client.
 """
 
@@ -204,7 +205,7 @@ class Station:
 
     def _release(self, now: float) -> None:
         for arm in self.arms:
-            if not arm.links_idle:
+            if not arm.quiet:
                 arm.release(now, self._outbox)
         if self.subscriptions:
             datagram_records(self.subscriptions, self.arms)
@@ -232,7 +233,7 @@ class Station:
             arm.log(logging.WARNING, "tcp_oversized", f"closed {c.peer}: {exc}")
             self._close(conn, c, str(exc))
             return
-        not_before = -math.inf if self.virtual else arm.uplink.horizon
+        not_before = -math.inf if self.virtual else arm.horizon
         c.held.extend((not_before, p) for p in payloads)
         self._serve(conn, c, now)
 
@@ -293,6 +294,7 @@ class Station:
             "clock": self.config.clock,
             "now_s": now,
             "rate_hz": self.config.rate_hz,
+            "reply_delay_us": 0.0 if self.virtual else self.config.reply_delay_us,
             "firmware": str(self.config.firmware),
             "timing": timing,
             "timing_reset": request.reset_timing,

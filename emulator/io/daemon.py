@@ -311,8 +311,9 @@ def _run_fifo(priority: int) -> int:
     """This thread (the loop's) under SCHED_FIFO at `priority`; the priority it got: 0 if none
     was asked for or the kernel refused (said once, and the daemon runs as it would).
 
-    `RT_AUTO` asks for `RT_AUTO_PRIORITY`, or for the RLIMIT_RTPRIO an administrator granted
-    when it is lower: "where permitted", so its refusal is said at info, not as a warning."""
+    `RT_AUTO` (the default) asks for `RT_AUTO_PRIORITY`, or for the RLIMIT_RTPRIO an
+    administrator granted when it is lower; its refusal is the common case for a user without
+    privileges, so it is said at info, not as a warning."""
     if priority == 0:
         return 0
     auto = priority == RT_AUTO
@@ -332,7 +333,7 @@ def _run_fifo(priority: int) -> int:
     if auto:
         log.info(
             "the loop runs under the normal scheduler: SCHED_FIFO %d refused (%s); root, "
-            "CAP_SYS_NICE or an RLIMIT_RTPRIO would give it",
+            "CAP_SYS_NICE or an RLIMIT_RTPRIO would give it, --rt-priority 0 skips the attempt",
             RT_AUTO_PRIORITY,
             why,
             extra={"event": "rt_priority"},

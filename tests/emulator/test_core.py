@@ -40,7 +40,9 @@ class Wire:
     """One driver's view of a station: its TCP connection and its real-time endpoint."""
 
     def __init__(self, *flags: str) -> None:
-        self.station = Station(load(["--arm-ip", "127.0.0.1", *flags]))
+        """`flags` on a daemon that answers at once (the floor of its answer time, which
+        `test_reply_delay` covers, would only shift every reply here)."""
+        self.station = Station(load(["--arm-ip", "127.0.0.1", "--reply-delay-us", "0", *flags]))
         conn = self.station.tcp_connected(0, PEER)
         assert conn is not None
         self.conn = conn
@@ -252,3 +254,56 @@ def test_a_reboot_closes_the_connection_and_a_new_manual_ip_moves_the_arm() -> N
     assert any(isinstance(e, CloseConnection) for e in events)
     moves = [e for e in events if type(e).__name__ == "AddressChanged"]
     assert [(m.old, m.new) for m in moves] == [("127.0.0.1", "127.0.9.9")]  # type: ignore[attr-defined]
+
+
+# --- the floor of the answer time (`--reply-delay-us`) ----------------------------------------
+
+
+def test_a_datagram_reaches_the_firmware_the_reply_delay_after_it_arrived() -> None:
+    w = Wire("--plant", "double-integrator", "--reply-delay-us", "50")
+    w.station.start(0.0)
+    w.station.handle_timer(0.0)
+    w.station.receive_datagram(b"\x01", DRIVER, 0.0005)
+    w.station.receive_datagram(b"\x01", DRIVER, 0.0006)
+    assert w.replies() == [], "nothing is answered in the wake-up that read it"
+    assert w.station.get_timer() == pytest.approx(0.00055), "the first poll, before the tick"
+    w.station.handle_timer(0.00055)
+    (first,) = w.replies()
+    w.station.handle_timer(0.00065)
+    (second,) = w.replies()
+    assert (first.output_id, second.output_id) == (1, 2), "read in the order they arrived"
+    assert w.station.arms[0].status()["datagrams"]["in_flight"] == 0
+
+
+def test_a_mode_change_waits_for_the_input_sent_before_it_to_be_read() -> None:
+    w = Wire("--plant", "double-integrator", "--reply-delay-us", "50")
+    w.station.start(0.0)
+    w.modes(*(Mode.EFFORT,) * 7, now=0.0)
+    w.send(tuple(JointInput.effort_command(1.0) for _ in range(7)), 0.0010)
+    assert w.tcp(SetConfigurationRequest(A.MODES, (Mode.IDLE,) * 7), 0.00102) == []
+    fw = w.station.arms[0].firmware
+    w.station.handle_timer(0.00105)
+    assert fw.stats.inputs == 1, "the effort input was read in effort mode, not refused"
+    assert list(w.frames.feed(w.station.data_to_send(w.conn))) == [bytes([ErrorState.NONE])]
+    assert fw.config.modes == (Mode.IDLE,) * 7
+    assert [o.error_state for o in w.replies()] == [ErrorState.NONE]
+
+
+def test_an_impaired_uplink_adds_its_delay_to_the_reply_delay() -> None:
+    w = Wire("--plant", "double-integrator", "--reply-delay-us", "50")
+    w.station.start(0.0)
+    w.station.handle_timer(0.0)
+    w.station.lab_operation(SetImpairmentRequest(ImpairmentSpec(delay_ms=1.0), "uplink"), 0.0)
+    w.station.receive_datagram(b"\x01", DRIVER, 0.0003)
+    assert w.station.get_timer() == pytest.approx(0.0013)
+    w.station.handle_timer(0.0013)
+    assert w.replies() == [], "off the link, waiting for the firmware's poll"
+    assert w.station.get_timer() == pytest.approx(0.00135)
+    w.station.handle_timer(0.00135)
+    assert len(w.replies()) == 1
+
+
+def test_virtual_time_answers_at_once_whatever_the_reply_delay() -> None:
+    w = Wire("--plant", "double-integrator", "--clock", "virtual", "--reply-delay-us", "50")
+    w.station.receive_datagram(b"\x01", DRIVER, 0.0)
+    assert len(w.replies()) == 1, "a lockstep client that waited for time to pass would hang"

@@ -1,9 +1,9 @@
 """--rt-priority: the firmware's loop under SCHED_FIFO, as the process's own scheduler shows.
 
 In a separate process: the scheduler is per thread, and a test must not leave its own
-pytest process real-time. By default the daemon keeps the normal scheduler without asking;
-`--rt-priority -1` takes SCHED_FIFO 20 where it may, and where the kernel refuses (no root, no
-CAP_SYS_NICE, no RLIMIT_RTPRIO) the daemon must say so once and serve anyway, reporting 0.
+pytest process real-time. By default (`--rt-priority -1`) the daemon takes SCHED_FIFO 20 where
+it may, and where the kernel refuses (no root, no CAP_SYS_NICE, no RLIMIT_RTPRIO) it must say
+so once and serve anyway, reporting 0; `--rt-priority 0` keeps the normal scheduler unasked.
 """
 
 from __future__ import annotations
@@ -44,8 +44,11 @@ def test_the_loop_runs_at_the_priority_asked_for_or_says_why_not() -> None:
         shutdown(emu)
 
 
-def test_minus_one_takes_priority_20_where_it_may_and_says_so_where_not() -> None:
-    emu = launch("--plant", "double-integrator", "--rt-priority", "-1")
+@pytest.mark.parametrize("args", [(), ("--rt-priority", "-1")], ids=["default", "-1"])
+def test_minus_one_takes_priority_20_where_it_may_and_says_so_where_not(
+    args: tuple[str, ...],
+) -> None:
+    emu = launch("--plant", "double-integrator", *args)
     try:
         got = status(emu)["rt_priority"]
         if _may_raise_priority():
@@ -60,9 +63,8 @@ def test_minus_one_takes_priority_20_where_it_may_and_says_so_where_not() -> Non
         shutdown(emu)
 
 
-@pytest.mark.parametrize("args", [(), ("--rt-priority", "0")], ids=["default", "0"])
-def test_the_default_and_0_keep_the_normal_scheduler_without_asking(args: tuple[str, ...]) -> None:
-    emu = launch("--plant", "double-integrator", *args)
+def test_0_keeps_the_normal_scheduler_without_asking() -> None:
+    emu = launch("--plant", "double-integrator", "--rt-priority", "0")
     try:
         assert status(emu)["rt_priority"] == 0
         assert os.sched_getscheduler(emu.process.pid) == os.SCHED_OTHER

@@ -42,6 +42,7 @@ from emulator.settings import (
     LAB_HOST,
     LAB_TOKEN,
     RATE_HZ,
+    REPLY_DELAY_US,
     TomlFile,
 )
 from harness.inprocess import address, daemon
@@ -557,6 +558,7 @@ daemon_settings = st.fixed_dictionaries(
         "uplink_loss_pct": good_values(IMPAIRMENT["loss_pct"]),
         "downlink_jitter_ms": good_values(IMPAIRMENT["jitter_ms"]),
         "payload_kg": good_values(PAYLOAD_KG),
+        "reply_delay_us": good_values(REPLY_DELAY_US),
     }
 )
 
@@ -573,6 +575,8 @@ def test_a_started_daemon_reports_its_settings_through_the_lab(values: dict[str,
             status = await lab.status()
             assert status["rate_hz"] == values["rate_hz"]
             assert status["clock"] == values["clock"]
+            realtime = values["clock"] == "realtime"
+            assert status["reply_delay_us"] == (values["reply_delay_us"] if realtime else 0.0)
             assert status["firmware"].startswith(values["firmware_version"])
             (arm,) = status["arms"]
             assert arm["watchdog"]["action"] == values["watchdog"]

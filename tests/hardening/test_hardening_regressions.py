@@ -174,7 +174,8 @@ def test_an_output_beyond_float32_still_encodes() -> None:
 
 
 def test_an_arm_whose_physics_left_float32_still_answers() -> None:
-    config = load(["--arm-ip", "127.0.0.1", "--plant", "double-integrator"])
+    flags = ["--plant", "double-integrator", "--reply-delay-us", "0"]  # the answer, at once
+    config = load(["--arm-ip", "127.0.0.1", *flags])
     arm = build_arm(config.arms[0], config, 0)
     arm.tcp_payload(HANDSHAKE, 0.0)
     arm.firmware.plant.q[0] = 1e39  # what a blown-up simulation reports
