@@ -1,6 +1,8 @@
 """Impairment fidelity: the delay and loss a lab configures, against what a client measures.
 
-One realtime daemon (one wxai arm); the lab sets the *uplink* impairment (host → controller)
+One realtime daemon (one wxai arm) that answers at once (`--reply-delay-us 0`: the controller's
+own answer time is a constant that every phase's error would carry, and this bench measures the
+links); the lab sets the *uplink* impairment (host → controller)
 live between phases, so the configured delay is the whole of the extra round trip; one phase
 sets both directions and expects twice the delay. Per phase a client sends position commands
 at 100 Hz (the lesson's host rate) without waiting for replies (`ArmDriver.send`) and stamps
@@ -250,7 +252,7 @@ async def _measure(opts: Options) -> list[Row]:
     phases = [Phase(d, j, "uplink") for j in JITTERS_MS for d in DELAYS_MS]
     phases.append(Phase(*BOTH, "both"))
     rows: list[Row] = []
-    async with daemon([ip], "wxai") as d:
+    async with daemon([ip], "wxai", ("--reply-delay-us", "0")) as d:
         lab = await LabClient("127.0.0.1", d.lab_port).connect()
         driver, hold = await connect_holding(ip)
         try:
