@@ -106,8 +106,10 @@ after sending it switches its socket to non-blocking, reads it empty, and only t
 Measured on a 2-vCPU VM with one vendor driver spinning 3 s against the emulator (its lost
 replies counted in the kernel): answering at once lost 128 of 14 857 under the normal
 scheduler and 365 of 414 with the loop under SCHED_FIFO, where the loop preempts the driver
-the moment its datagram lands; 30 µs lost 1; 50 µs lost none in three runs. The floor makes
-every round trip 50 µs longer; `--reply-delay-us 0` restores answering at once."""
+the moment its datagram lands. With the datagram held 50 µs, 2–7 of some 14 000 under
+SCHED_FIFO (the loop sleeps meanwhile and the driver empties its socket), none under the
+normal scheduler. The floor makes every round trip at least 50 µs longer, and costs the loop a
+second wake-up per datagram; `--reply-delay-us 0` restores answering at once."""
 
 RT_AUTO = -1
 RT_AUTO_PRIORITY = 20
