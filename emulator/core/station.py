@@ -11,8 +11,8 @@ when both are clean and idle) → the firmware's reply → the outbox. A configu
 waits, in realtime, until every real-time datagram that reached the arm before it has left
 the uplink and been read by the firmware (`--reply-delay-us` after it arrived), so a mode
 change cannot overtake the inputs sent before it (on a real delayed network the TCP segment
-would wait behind them). The virtual clock
-does not wait: time passes only on `advance`, and waiting would deadlock a lockstep client.
+would wait behind them). The virtual clock does not wait: time passes only on `advance`, and
+waiting would deadlock a lockstep client.
 """
 
 from __future__ import annotations
