@@ -39,18 +39,27 @@ STOP_TIMEOUT_S = 1.0
 T = TypeVar("T")
 
 
+def _poll(
+    condition: Callable[[], T | None], deadline: float, timeout: float, what: str
+) -> T | None:
+    """One poll of `wait_until`'s: the condition's value if truthy, None to poll again, and
+    AssertionError once `deadline` has passed."""
+    value = condition()
+    if value:
+        return value
+    if time.monotonic() > deadline:
+        raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+    return None
+
+
 def wait_until(
     condition: Callable[[], T | None], timeout: float, what: str, interval: float = 0.005
 ) -> T:
     """Poll `condition` until it returns something truthy; fail after `timeout` seconds."""
     deadline = time.monotonic() + timeout
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+    while (value := _poll(condition, deadline, timeout, what)) is None:
         time.sleep(interval)
+    return value
 
 
 async def wait_until_async(
@@ -59,13 +68,9 @@ async def wait_until_async(
     """`wait_until` for a coroutine: the event loop runs between polls (another task, or
     another process, makes the condition true; no event tells this one when)."""
     deadline = time.monotonic() + timeout
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+    while (value := _poll(condition, deadline, timeout, what)) is None:
         await asyncio.sleep(interval)
+    return value
 
 
 class LabTimeout(RuntimeError):
