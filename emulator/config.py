@@ -269,7 +269,7 @@ def parser() -> argparse.ArgumentParser:
         "comes from the TCP peer's host after a handshake names the endpoint, for a driver "
         "behind NAT (Docker's published ports rewrite the datagrams' source)",
     )
-    REPLY_DELAY_US.add_to(p, metavar="US")
+    REPLY_DELAY_US.add_to(p)
     RT_PRIORITY.add_to(p)
     LOG_LEVEL.add_to(p)
     p.add_argument(

@@ -198,7 +198,8 @@ class Setting:
         if self.choices:
             kwargs.setdefault("choices", self.choices)
         if self.unit.isalpha() and names[0].startswith("-"):
-            kwargs.setdefault("metavar", self.unit.upper())  # --rate-hz HZ
+            # --rate-hz HZ, --reply-delay-us US (a metavar is typed: µ is written u)
+            kwargs.setdefault("metavar", self.unit.replace("µ", "u").upper())
         allowed = "" if self.kind is str and not self.choices else f": {self.allowed()}"
         default = "" if self.default is None else f"; default {self.default}"
         kwargs.setdefault("help", f"{self.help}{allowed}{default}".replace("%", "%%"))

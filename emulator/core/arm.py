@@ -140,9 +140,7 @@ class ArmCore:
                 self._polls.append((now + self.reply_delay_s, data, source))
                 return
             self.firmware.publish(now)
-            out.append((self.index, self.answer(data, now), source))
-            counters.udp_sent += 1
-            self.downlink.counters.passed_through()
+            self._read(data, source, now, out)
             return
         for entry in self.uplink.submit((data, source), now):
             if self.uplink_records is not None:
@@ -164,25 +162,33 @@ class ArmCore:
         polls = self._polls
         while polls and polls[0][0] <= now:
             read_s, data, source = polls.popleft()
-            if source != self.endpoint:  # a new handshake while it waited
-                self._foreign(source)
-            elif self.downlink.idle:
-                self.downlink.counters.passed_through()
-                out.append((self.index, self.answer(data, read_s), source))
-                self.counters.udp_sent += 1
-            else:
-                self.downlink.submit((self.answer(data, read_s), source), read_s)
+            self._read(data, source, read_s, out)
         for entry in self.downlink.due(now):
             data, destination = entry.packet
             out.append((self.index, data, destination))
             self.counters.udp_sent += 1
 
+    def _read(self, data: bytes, source: Address, at: float, out: Outbox) -> None:
+        """The firmware reads a datagram that reached it at `at` (straight off a clean path,
+        or after waiting for its poll) and answers: on a clean, idle downlink the reply
+        leaves now, else it enters the downlink."""
+        if source != self.endpoint:  # a new handshake while it waited
+            self._foreign(source)
+        elif self.downlink.idle:
+            self.downlink.counters.passed_through()
+            out.append((self.index, self.answer(data, at), source))
+            self.counters.udp_sent += 1
+        else:
+            self.downlink.submit((self.answer(data, at), source), at)
+
     def next_release(self) -> float | None:
-        times = [self.uplink.next_release(), self.downlink.next_release()]
-        if self._polls:
-            times.append(self._polls[0][0])
-        due = [t for t in times if t is not None]
-        return min(due) if due else None
+        """The earliest of the links' next releases and the next poll (None: none pending)."""
+        due = None
+        polled = self._polls[0][0] if self._polls else None
+        for t in (self.uplink.next_release(), self.downlink.next_release(), polled):
+            if t is not None and (due is None or t < due):
+                due = t
+        return due
 
     def answer(self, data: bytes, now: float) -> bytes:
         """The firmware's reply to one datagram (every datagram is answered)."""
